@@ -1,0 +1,140 @@
+"""Command-line interface: ``mpsflow run``, ``mpsflow plot``, ``mpsflow cases``, ``mpsflow show``.
+
+Exit status: 0 success, 2 bad input (one line on stderr, nothing written), 3 the simulation
+failed, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from .errors import CaseError, MPSFlowError, SimulationError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="MPS (Moving Particle Semi-implicit) free-surface flow simulations.")
+
+EXIT_BAD_INPUT = 2
+EXIT_SIMULATION_FAILED = 3
+EXIT_INTERRUPTED = 130
+
+
+def _fail(message: str, code: int) -> None:
+    typer.echo(f"mpsflow: error: {message}", err=True)
+    raise typer.Exit(code)
+
+
+def _overrides(assignments: list[str]) -> dict:
+    from .config import parse_assignment
+
+    out = {}
+    for item in assignments:
+        key, value = parse_assignment(item)
+        out[key] = value
+    return out
+
+
+@app.command()
+def run(
+    case: str = typer.Argument(..., help="built-in case name (see `mpsflow cases`), a case "
+                               "TOML file, or a run directory holding case.toml"),
+    set_: Optional[List[str]] = typer.Option(None, "--set", "-s", metavar="KEY=VALUE",
+                                             help="override a case value, e.g. time.dt=0.0005"),
+    out: Optional[Path] = typer.Option(None, "--out", "-o",
+                                       help="output directory [default: runs/<case name>]"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar or summary"),
+    force: bool = typer.Option(False, "--force", "-f",
+                               help="overwrite a non-empty output directory"),
+) -> None:
+    """Run a case and write frames, diagnostics, a summary and figures to the output directory."""
+    from .config import load_case
+    from .simulation import Simulation
+
+    try:
+        cfg = load_case(case, _overrides(set_ or []))
+        target = out if out is not None else Path("runs") / cfg.name
+        sim = Simulation(cfg, output_dir=target, progress=not quiet, force=force)
+    except CaseError as err:
+        _fail(str(err), EXIT_BAD_INPUT)
+    try:
+        summary = sim.run()
+    except KeyboardInterrupt:
+        _fail(f"interrupted at step {sim.step_index}; outputs so far are in {target}",
+              EXIT_INTERRUPTED)
+    except SimulationError as err:
+        _fail(f"simulation failed: {err}; outputs up to step {sim.step_index} are in {target}",
+              EXIT_SIMULATION_FAILED)
+    except OSError as err:
+        _fail(f"cannot write output in {target}: {err.strerror or err}", EXIT_SIMULATION_FAILED)
+    if not quiet:
+        typer.echo(
+            f"{summary['steps']} steps, {summary['n_fluid']} fluid / {summary['n_wall']} wall / "
+            f"{summary['n_dummy']} dummy particles, {summary['wall_time_s']:.2f} s "
+            f"({summary['particle_steps_per_s']:.3g} particle-steps/s); "
+            f"raw P < 0 share: mean {100 * summary['neg_frac_mean']:.1f} %, "
+            f"final {100 * summary['neg_frac_final']:.1f} %")
+        typer.echo(f"outputs in {target}")
+
+
+@app.command()
+def plot(run_dir: Path = typer.Argument(..., help="directory of a finished run")) -> None:
+    """Redraw the figures of a finished run from its frames.h5 and diagnostics.csv."""
+    from .plotting import plot_run
+
+    try:
+        written = plot_run(run_dir)
+    except CaseError as err:
+        _fail(str(err), EXIT_BAD_INPUT)
+    except OSError as err:
+        _fail(f"{run_dir}: cannot read run files ({err})", EXIT_BAD_INPUT)
+    for path in written:
+        typer.echo(str(path))
+
+
+@app.command()
+def cases() -> None:
+    """List the built-in cases."""
+    from .config import builtin_cases, load_case
+
+    for name in builtin_cases():
+        cfg = load_case(name)
+        typer.echo(f"{name:14s} {cfg.geometry.kind}, l0 = {cfg.particles.spacing} m, "
+                   f"dt = {cfg.time.dt} s, end = {cfg.time.end_time} s")
+
+
+@app.command()
+def show(
+    case: str = typer.Argument(..., help="built-in case name or case file"),
+    set_: Optional[List[str]] = typer.Option(None, "--set", "-s", metavar="KEY=VALUE"),
+) -> None:
+    """Print the fully resolved case as TOML, followed by its derived constants."""
+    from .config import load_case
+
+    try:
+        cfg = load_case(case, _overrides(set_ or []))
+    except CaseError as err:
+        _fail(str(err), EXIT_BAD_INPUT)
+    typer.echo(cfg.to_toml())
+    d = cfg.derived()
+    typer.echo("# derived (not part of the case file)")
+    for key, value in d.__dict__.items():
+        typer.echo(f"# {key} = {value}")
+
+
+def main() -> None:
+    """Entry point of the ``mpsflow`` command (usage errors exit 2, as click does)."""
+    try:
+        app()
+    except MPSFlowError as err:  # every expected error is handled in the commands already
+        typer.echo(f"mpsflow: error: {err}", err=True)
+        sys.exit(EXIT_SIMULATION_FAILED if isinstance(err, SimulationError) else EXIT_BAD_INPUT)
+    except KeyboardInterrupt:
+        typer.echo("mpsflow: interrupted", err=True)
+        sys.exit(EXIT_INTERRUPTED)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,408 @@
+"""The case definition: one validated configuration object, read from and written to TOML.
+
+A case file names the geometry, resolution, physics, scheme options, solver and outputs. Every
+derived constant (n0 and lambda per radius, wall layer count, Courant estimate) is computed by
+:meth:`CaseConfig.derived`, never written into the file. ``scheme.preset`` fills every scheme
+option the file leaves out; the resolved file written next to a run spells all of them out, so
+that it reproduces the run on its own.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union
+
+import tomli_w
+from pydantic import (BaseModel, ConfigDict, Field, ValidationError, field_validator,
+                      model_validator)
+
+from .errors import CaseError
+from .lattice import LatticeSums, lattice_sums, required_boundary_layers
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+NonNegativeFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+
+
+class DamBreakGeometry(_Section):
+    """Water column collapse in an open rectangular tank (the textbook mps.c layout).
+
+    The first wall layer sits at x = 0 and y = 0; fluid occupies lattice points
+    x = l0 .. column_width, y = l0 .. column_height; the tank is open at the top.
+    """
+
+    kind: Literal["dam-break"] = "dam-break"
+    tank_width: PositiveFloat = 1.0
+    tank_height: PositiveFloat = 0.6
+    column_width: PositiveFloat = 0.25
+    column_height: PositiveFloat = 0.5
+    depth: PositiveFloat | None = Field(
+        default=None, description="extent along z in 3D (unused in 2D)")
+
+
+class HydrostaticGeometry(_Section):
+    """A tank filled to ``water_depth`` over its whole width, initially at rest."""
+
+    kind: Literal["hydrostatic"] = "hydrostatic"
+    tank_width: PositiveFloat = 0.5
+    tank_height: PositiveFloat = 0.6
+    water_depth: PositiveFloat = 0.5
+    depth: PositiveFloat | None = None
+
+
+Geometry = Annotated[Union[DamBreakGeometry, HydrostaticGeometry], Field(discriminator="kind")]
+
+
+class ParticleSettings(_Section):
+    spacing: PositiveFloat = Field(0.025, description="initial particle spacing l0 [m]")
+
+
+class PhysicsSettings(_Section):
+    density: PositiveFloat = 1000.0
+    kinematic_viscosity: NonNegativeFloat = 1.0e-6
+    gravity: NonNegativeFloat = Field(9.8, description="acceleration along -y [m/s^2]")
+
+
+class Radii(_Section):
+    """Influence radii in units of l0 (the paper's re = 2.1 dL)."""
+
+    number_density: float = Field(2.1, allow_inf_nan=False)
+    gradient: float = Field(2.1, allow_inf_nan=False)
+    laplacian: float = Field(2.1, allow_inf_nan=False, description="PPE and viscosity")
+
+    @field_validator("number_density", "gradient", "laplacian")
+    @classmethod
+    def _larger_than_spacing(cls, value: float) -> float:
+        if not value > 1.0:
+            raise ValueError("must exceed 1 (re > l0; radii are in units of l0)")
+        if value > 8.0:
+            raise ValueError("is above the supported 8 l0")
+        return value
+
+    @property
+    def largest(self) -> float:
+        return max(self.number_density, self.gradient, self.laplacian)
+
+
+class TimeSettings(_Section):
+    dt: PositiveFloat = 0.001
+    end_time: PositiveFloat = 1.0
+
+
+SourceTerm = Literal["standard"]
+GradientModel = Literal["standard", "minimum-pressure"]
+SurfaceDetection = Literal["number-density"]
+
+
+class SchemeSettings(_Section):
+    """Numerical scheme; ``preset`` provides every option left out of the case file."""
+
+    preset: Literal["standard", "textbook"] = "standard"
+    source_term: SourceTerm = "standard"
+    relaxation: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
+        1.0, description="gamma in b = gamma (n* - n0) / (dt^2 n0)")
+    compressibility: NonNegativeFloat = Field(0.0, description="kappa [1/Pa] on the PPE diagonal")
+    gradient: GradientModel = "standard"
+    surface_detection: SurfaceDetection = "number-density"
+    surface_threshold: Annotated[float, Field(gt=0.0, lt=1.0)] = Field(
+        0.97, description="beta: free surface where n* < beta n0")
+    clamp_negative_pressure: bool = False
+    collision: bool = False
+    collision_distance: Annotated[float, Field(gt=0.0, lt=1.0)] = Field(
+        0.5, description="in units of l0")
+    restitution: Annotated[float, Field(ge=0.0, le=1.0)] = 0.2
+
+
+class SolverSettings(_Section):
+    method: Literal["cg-amg", "cg-jacobi", "direct"] = "cg-amg"
+    rtol: Annotated[float, Field(gt=0.0, lt=1.0)] = 1.0e-8
+    max_iterations: Annotated[int, Field(ge=1)] = 1000
+
+
+class OutputSettings(_Section):
+    interval: PositiveFloat = Field(0.02, description="simulated time between frames [s]")
+    vtu: bool = True
+    hdf5: bool = True
+    figures: bool = True
+    figure_times: list[NonNegativeFloat] = Field(default_factory=lambda: [0.02, 0.4, 0.8])
+
+
+# Preset values for the scheme section (and the radii a preset implies). "standard" is the
+# paper's method as written (eq. 9 with gamma = 1, kappa = 0, eq. 6 gradient, raw pressure);
+# "textbook" is the sample code mps.c of Koshizuka et al. (2014), see mps-notes section 1.9.
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "standard": {
+        "scheme": dict(source_term="standard", relaxation=1.0, compressibility=0.0,
+                       gradient="standard", surface_detection="number-density",
+                       surface_threshold=0.97, clamp_negative_pressure=False, collision=False,
+                       collision_distance=0.5, restitution=0.2),
+        "radii": {},
+    },
+    "textbook": {
+        "scheme": dict(source_term="standard", relaxation=0.2, compressibility=0.45e-9,
+                       gradient="minimum-pressure", surface_detection="number-density",
+                       surface_threshold=0.97, clamp_negative_pressure=True, collision=True,
+                       collision_distance=0.5, restitution=0.2),
+        "radii": {"laplacian": 3.1},
+    },
+}
+
+
+@dataclass(frozen=True)
+class DerivedConstants:
+    """Constants computed from the case; lengths in metres."""
+
+    dim: int
+    spacing: float
+    re_number_density: float
+    re_gradient: float
+    re_laplacian: float
+    n0_number_density: float
+    n0_gradient: float
+    n0_laplacian: float
+    lam: float  # lambda of the Laplacian radius [m^2]
+    neighbours_number_density: int
+    boundary_layers: int
+    wall_layers: int
+    courant_estimate: float  # sqrt(2 g H) dt / l0 with H the initial water height
+
+    @property
+    def largest_radius(self) -> float:
+        return max(self.re_number_density, self.re_gradient, self.re_laplacian)
+
+
+class CaseConfig(_Section):
+    name: str = Field("case", min_length=1, max_length=200)
+    dim: Literal[2] = 2
+    geometry: Geometry = Field(default_factory=DamBreakGeometry)
+    particles: ParticleSettings = Field(default_factory=ParticleSettings)
+    physics: PhysicsSettings = Field(default_factory=PhysicsSettings)
+    radii: Radii = Field(default_factory=Radii)
+    time: TimeSettings = Field(default_factory=TimeSettings)
+    scheme: SchemeSettings = Field(default_factory=SchemeSettings)
+    solver: SolverSettings = Field(default_factory=SolverSettings)
+    output: OutputSettings = Field(default_factory=OutputSettings)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _apply_preset(cls, data: Any) -> Any:
+        if not isinstance(data, dict):
+            return data
+        data = copy.deepcopy(data)
+        scheme = data.get("scheme")
+        if scheme is None:
+            scheme = {}
+        if not isinstance(scheme, dict):
+            return data  # let field validation report the wrong type
+        preset = scheme.get("preset", "standard")
+        if preset not in PRESETS:
+            return data  # the Literal check names the allowed presets
+        merged_scheme = dict(PRESETS[preset]["scheme"])
+        merged_scheme.update(scheme)
+        data["scheme"] = merged_scheme
+        radii = data.get("radii", {})
+        if isinstance(radii, dict):
+            merged_radii = dict(PRESETS[preset]["radii"])
+            merged_radii.update(radii)
+            data["radii"] = merged_radii
+        return data
+
+    @model_validator(mode="after")
+    def _check_geometry(self) -> "CaseConfig":
+        g, l0 = self.geometry, self.particles.spacing
+        if isinstance(g, DamBreakGeometry):
+            if g.column_width > g.tank_width + 1e-12:
+                raise ValueError(
+                    f"geometry.column_width = {g.column_width} puts fluid outside the tank "
+                    f"(tank_width = {g.tank_width})")
+            if g.column_height > g.tank_height + 1e-12:
+                raise ValueError(
+                    f"geometry.column_height = {g.column_height} puts fluid outside the tank "
+                    f"(tank_height = {g.tank_height})")
+            extent = min(g.column_width, g.column_height)
+        else:
+            if g.water_depth > g.tank_height + 1e-12:
+                raise ValueError(
+                    f"geometry.water_depth = {g.water_depth} puts fluid outside the tank "
+                    f"(tank_height = {g.tank_height})")
+            extent = min(g.tank_width, g.water_depth)
+        if l0 > extent * (1 + 1e-9):
+            raise ValueError(
+                f"particles.spacing = {l0} yields no fluid particle (fluid extent {extent} m)")
+        cells = 1.0
+        for length in (g.tank_width, g.tank_height):
+            cells *= length / l0
+        if cells > 5.0e7:
+            raise ValueError(f"particles.spacing = {l0} gives about {cells:.2e} lattice sites; "
+                             "above the supported 5e7")
+        if self.output.interval < self.time.dt * (1 - 1e-9):
+            raise ValueError(f"output.interval = {self.output.interval} is shorter than "
+                             f"time.dt = {self.time.dt}")
+        return self
+
+    # ------------------------------------------------------------------ derived values
+    def derived(self) -> DerivedConstants:
+        return derive_constants(self)
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.time.end_time / self.time.dt))
+
+    @property
+    def initial_water_height(self) -> float:
+        g = self.geometry
+        return g.column_height if isinstance(g, DamBreakGeometry) else g.water_depth
+
+    # ------------------------------------------------------------------ TOML
+    def to_toml(self) -> str:
+        data = self.model_dump(mode="json", exclude_none=True)
+        return tomli_w.dumps(data)
+
+    def with_overrides(self, overrides: dict[str, Any]) -> "CaseConfig":
+        data = self.model_dump(mode="python", exclude_none=True)
+        apply_overrides(data, overrides)
+        return validate_case(data, source="--set")
+
+
+_DERIVED_CACHE: dict[tuple, LatticeSums] = {}
+
+
+def _sums(re: float, dim: int) -> LatticeSums:
+    key = (round(re, 12), dim)
+    if key not in _DERIVED_CACHE:
+        _DERIVED_CACHE[key] = lattice_sums(re, dim)
+    return _DERIVED_CACHE[key]
+
+
+def derive_constants(case: CaseConfig) -> DerivedConstants:
+    l0, dim, radii = case.particles.spacing, case.dim, case.radii
+    nd, gr, lap = (_sums(r, dim) for r in (radii.number_density, radii.gradient, radii.laplacian))
+    layers = max(4, required_boundary_layers(radii.largest))
+    u_est = math.sqrt(2.0 * case.physics.gravity * case.initial_water_height)
+    return DerivedConstants(
+        dim=dim,
+        spacing=l0,
+        re_number_density=radii.number_density * l0,
+        re_gradient=radii.gradient * l0,
+        re_laplacian=radii.laplacian * l0,
+        n0_number_density=nd.n0,
+        n0_gradient=gr.n0,
+        n0_laplacian=lap.n0,
+        lam=lap.lam * l0 * l0,
+        neighbours_number_density=nd.count,
+        boundary_layers=layers,
+        wall_layers=2,
+        courant_estimate=u_est * case.time.dt / l0,
+    )
+
+
+# ---------------------------------------------------------------------- loading
+
+
+def format_validation_error(err: ValidationError, source: str) -> str:
+    first = err.errors()[0]
+    # Drop pydantic's discriminator tags such as 'dam-break' from the location.
+    parts = [str(p) for p in first["loc"] if str(p) not in ("dam-break", "hydrostatic")]
+    loc = ".".join(parts)
+    msg = first["msg"]
+    if msg.startswith("Value error, "):
+        msg = msg[len("Value error, "):]
+    if first["type"] == "extra_forbidden":
+        msg = "unknown key"
+    given = first.get("input")
+    shown = ""
+    if first["type"] not in ("extra_forbidden", "missing") and not isinstance(given, dict):
+        shown = f" (got {given!r})"
+    where = f"{loc}: " if loc else ""
+    return f"{source}: {where}{msg}{shown}"
+
+
+def validate_case(data: dict[str, Any], source: str = "case") -> CaseConfig:
+    try:
+        return CaseConfig.model_validate(data)
+    except ValidationError as err:
+        raise CaseError(format_validation_error(err, source)) from None
+
+
+def builtin_cases() -> list[str]:
+    folder = resources.files("mpsflow") / "cases"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def _read_toml_text(text: str, source: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise CaseError(f"{source}: not valid TOML ({err})") from None
+
+
+def load_case_data(spec: str | Path) -> tuple[dict[str, Any], str]:
+    """Raw case dictionary from a built-in case name or a TOML file path."""
+    spec_str = str(spec)
+    if spec_str in builtin_cases():
+        text = (resources.files("mpsflow") / "cases" / f"{spec_str}.toml").read_text()
+        return _read_toml_text(text, spec_str), spec_str
+    path = Path(spec_str)
+    if path.is_dir() and (path / "case.toml").is_file():
+        path = path / "case.toml"
+    if not path.exists():
+        known = ", ".join(builtin_cases())
+        raise CaseError(f"{spec_str}: no such case file or built-in case (built-in: {known})")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        reason = getattr(err, "strerror", None) or type(err).__name__
+        raise CaseError(f"{path}: cannot read case file ({reason})") from None
+    return _read_toml_text(text, str(path)), str(path)
+
+
+def load_case(spec: str | Path, overrides: dict[str, Any] | None = None) -> CaseConfig:
+    """Load and validate a case (built-in name or file), applying ``--set`` style overrides."""
+    data, source = load_case_data(spec)
+    if overrides:
+        apply_overrides(data, overrides, source="--set")
+    return validate_case(data, source=source)
+
+
+def parse_assignment(text: str) -> tuple[str, Any]:
+    """Parse ``key=value`` from the command line; the value is read as a TOML value."""
+    if "=" not in text:
+        raise CaseError(f"--set {text}: expected key=value")
+    key, raw = text.split("=", 1)
+    key, raw = key.strip(), raw.strip()
+    if not key:
+        raise CaseError(f"--set {text}: empty key")
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw  # a bare word such as textbook or cg-amg
+    return key, value
+
+
+_SECTIONS = {name for name in CaseConfig.model_fields if name not in ("name", "dim")}
+
+
+def apply_overrides(data: dict[str, Any], overrides: dict[str, Any], source: str = "--set") -> None:
+    """Set dotted keys (``time.dt``) in a raw case dictionary, rejecting unknown sections."""
+    for key, value in overrides.items():
+        parts = key.split(".")
+        if len(parts) == 1 and parts[0] not in CaseConfig.model_fields:
+            raise CaseError(f"{source}: {key}: unknown key")
+        if len(parts) > 1 and parts[0] not in _SECTIONS:
+            raise CaseError(f"{source}: {key}: unknown section {parts[0]!r}")
+        node = data
+        for part in parts[:-1]:
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                raise CaseError(f"{source}: {key}: {part} is not a section")
+            node = child
+        node[parts[-1]] = value

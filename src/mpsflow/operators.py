@@ -1,0 +1,236 @@
+"""Compiled MPS particle-interaction models (the target paper's eqs. 4-8), dimension-generic.
+
+All kernels take the positions ``pos`` (N, d), the particle kinds and a CSR neighbour list
+(``indptr``, ``indices``) whose pairs cover every radius used; each kernel recomputes distances
+and applies its own radius ``re``. Particle kinds follow :mod:`mpsflow.particles`
+(0 fluid, 1 wall, 2 dummy).
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+FLUID, WALL, DUMMY = 0, 1, 2
+
+
+@nb.njit(cache=True, inline="always")
+def weight(r, re):
+    """Eq. (4): w(r) = re/r - 1 for 0 < r < re, 0 otherwise."""
+    if r <= 0.0 or r >= re:
+        return 0.0
+    return re / r - 1.0
+
+
+@nb.njit(cache=True, parallel=True)
+def number_density(pos, indptr, indices, re, out):
+    """Eq. (5): n_i = sum_j w(|r_j - r_i|) over all neighbours (fluid, wall and dummy)."""
+    n, d = pos.shape
+    for i in nb.prange(n):
+        s = 0.0
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            r2 = 0.0
+            for k in range(d):
+                diff = pos[j, k] - pos[i, k]
+                r2 += diff * diff
+            s += weight(np.sqrt(r2), re)
+        out[i] = s
+
+
+@nb.njit(cache=True, parallel=True)
+def neighbour_count(pos, indptr, indices, re, out):
+    """Number of neighbours closer than re (all kinds)."""
+    n, d = pos.shape
+    for i in nb.prange(n):
+        c = 0
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            r2 = 0.0
+            for k in range(d):
+                diff = pos[j, k] - pos[i, k]
+                r2 += diff * diff
+            if r2 < re * re:
+                c += 1
+        out[i] = c
+
+
+@nb.njit(cache=True, parallel=True)
+def laplacian_scalar(pos, phi, indptr, indices, re, n0, lam, out):
+    """Eq. (7): 2d/(n0 lambda) sum_j (phi_j - phi_i) w_ij, over all neighbours."""
+    n, d = pos.shape
+    coef = 2.0 * d / (n0 * lam)
+    for i in nb.prange(n):
+        s = 0.0
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            r2 = 0.0
+            for k in range(d):
+                diff = pos[j, k] - pos[i, k]
+                r2 += diff * diff
+            s += (phi[j] - phi[i]) * weight(np.sqrt(r2), re)
+        out[i] = coef * s
+
+
+@nb.njit(cache=True, parallel=True)
+def gradient_scalar(pos, phi, indptr, indices, re, n0, out):
+    """Eq. (6): d/n0 sum_j (phi_j - phi_i)/r_ij^2 (r_j - r_i) w_ij, over all neighbours."""
+    n, d = pos.shape
+    coef = d / n0
+    for i in nb.prange(n):
+        for k in range(d):
+            out[i, k] = 0.0
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            r2 = 0.0
+            for k in range(d):
+                diff = pos[j, k] - pos[i, k]
+                r2 += diff * diff
+            w = weight(np.sqrt(r2), re)
+            if w == 0.0:
+                continue
+            f = (phi[j] - phi[i]) * w / r2
+            for k in range(d):
+                out[i, k] += coef * f * (pos[j, k] - pos[i, k])
+
+
+@nb.njit(cache=True, parallel=True)
+def viscous_gravity_acceleration(pos, vel, kind, indptr, indices, re, n0, lam, nu, gravity,
+                                 out):
+    """Explicit forces of the fluid: g + nu * Laplacian(u) (eq. 7 applied to each component).
+
+    Wall and dummy neighbours count with their (zero) velocity, which gives a no-slip wall
+    (mps.c calViscosity). Non-fluid particles get zero acceleration.
+    """
+    n, d = pos.shape
+    coef = nu * 2.0 * d / (n0 * lam)
+    for i in nb.prange(n):
+        for k in range(d):
+            out[i, k] = 0.0
+        if kind[i] != FLUID:
+            continue
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            r2 = 0.0
+            for k in range(d):
+                diff = pos[j, k] - pos[i, k]
+                r2 += diff * diff
+            w = weight(np.sqrt(r2), re)
+            if w == 0.0:
+                continue
+            for k in range(d):
+                out[i, k] += coef * (vel[j, k] - vel[i, k]) * w
+        out[i, d - 1] -= gravity
+
+
+@nb.njit(cache=True, parallel=True)
+def explicit_move(pos, vel, acc, kind, dt):
+    """Symplectic Euler for the fluid: u* = u + dt a, r* = r + dt u*."""
+    n, d = pos.shape
+    for i in nb.prange(n):
+        if kind[i] != FLUID:
+            continue
+        for k in range(d):
+            vel[i, k] += dt * acc[i, k]
+            pos[i, k] += dt * vel[i, k]
+
+
+@nb.njit(cache=True)
+def collide(pos, vel, kind, indptr, indices, distance, restitution, dt):
+    """Koshizuka's collision model (mps.c ``collision``; mps-notes section 1.5).
+
+    Approaching pairs closer than ``distance`` exchange the normal momentum share
+    (1 + e) m_j/(m_i + m_j) v_n with equal masses; partners' velocities are those before the
+    collision step; each fluid particle then moves by its velocity change times dt.
+    Returns the number of colliding pairs.
+    """
+    n, d = pos.shape
+    old = vel.copy()
+    hits = 0
+    for i in range(n):
+        if kind[i] != FLUID:
+            continue
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            r2 = 0.0
+            for k in range(d):
+                diff = pos[j, k] - pos[i, k]
+                r2 += diff * diff
+            if r2 >= distance * distance or r2 == 0.0:
+                continue
+            r = np.sqrt(r2)
+            vn = 0.0
+            for k in range(d):
+                vn += (vel[i, k] - old[j, k]) * (pos[j, k] - pos[i, k]) / r
+            if vn > 0.0:
+                hits += 1
+                for k in range(d):
+                    vel[i, k] -= 0.5 * (1.0 + restitution) * vn * (pos[j, k] - pos[i, k]) / r
+    for i in range(n):
+        if kind[i] != FLUID:
+            continue
+        for k in range(d):
+            pos[i, k] += (vel[i, k] - old[i, k]) * dt
+    return hits
+
+
+@nb.njit(cache=True, parallel=True)
+def minimum_neighbour_pressure(pos, pressure, kind, indptr, indices, re, out):
+    """P-hat_i = min(P_i, min_j P_j) over non-dummy neighbours within re (Koshizuka 1998)."""
+    n, d = pos.shape
+    for i in nb.prange(n):
+        lo = pressure[i]
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            if kind[j] == DUMMY:
+                continue
+            r2 = 0.0
+            for k in range(d):
+                diff = pos[j, k] - pos[i, k]
+                r2 += diff * diff
+            if r2 < re * re and pressure[j] < lo:
+                lo = pressure[j]
+        out[i] = lo
+
+
+@nb.njit(cache=True, parallel=True)
+def pressure_gradient(pos, pressure, reference, kind, indptr, indices, re, n0, out):
+    """Eq. (6) on the pressure for fluid particles: d/n0 sum_j (P_j - P_ref,i)/r^2 r_ij w_ij.
+
+    ``reference`` is P_i itself (standard model) or P-hat_i (minimum-pressure model).
+    Dummy particles are skipped (mps.c calPressureGradient).
+    """
+    n, d = pos.shape
+    coef = d / n0
+    for i in nb.prange(n):
+        for k in range(d):
+            out[i, k] = 0.0
+        if kind[i] != FLUID:
+            continue
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            if kind[j] == DUMMY:
+                continue
+            r2 = 0.0
+            for k in range(d):
+                diff = pos[j, k] - pos[i, k]
+                r2 += diff * diff
+            w = weight(np.sqrt(r2), re)
+            if w == 0.0:
+                continue
+            f = coef * (pressure[j] - reference[i]) * w / r2
+            for k in range(d):
+                out[i, k] += f * (pos[j, k] - pos[i, k])
+
+
+@nb.njit(cache=True, parallel=True)
+def pressure_correction(pos, vel, grad, kind, dt, rho):
+    """u = u* - dt/rho grad P,  r = r* - dt^2/rho grad P (fluid only)."""
+    n, d = pos.shape
+    for i in nb.prange(n):
+        if kind[i] != FLUID:
+            continue
+        for k in range(d):
+            a = -grad[i, k] / rho
+            vel[i, k] += dt * a
+            pos[i, k] += dt * dt * a

@@ -1,0 +1,156 @@
+"""One semi-implicit MPS time step, in the target paper's order (its Fig. 1; mps-notes 1.4).
+
+1. gravity + viscosity, explicitly           -> u*, r*
+2. optional collision model (Koshizuka)
+3. number density n* at r*                   (eq. 5)
+4. free-surface flags                        (eq. 10, or another detector)
+5. PPE source and matrix on inner particles  (eq. 9), solve
+6. optional clamping of negative pressure (the raw solution is kept)
+7. pressure gradient                         (eq. 6, or the P-hat form)
+8. u = u* - dt/rho grad P,  r = r* - dt^2/rho grad P
+"""
+
+from __future__ import annotations
+
+import time as _time
+from dataclasses import dataclass, field
+
+import numba as nb
+import numpy as np
+
+from . import operators as ops
+from .config import CaseConfig, DerivedConstants
+from .errors import SimulationError
+from .neighbors import VerletNeighbors
+from .particles import Particles
+from .pressure import SOURCE_TERMS, SURFACE_DETECTORS, SourceContext, SurfaceContext
+from .pressure import assemble_ppe, solve
+
+# Skin of the Verlet neighbour list, in units of l0: the list is rebuilt when a particle has
+# moved more than half of it.
+NEIGHBOUR_SKIN = 0.4
+
+
+@dataclass
+class StepStats:
+    step: int = 0
+    time: float = 0.0
+    ppe_iterations: int = 0
+    ppe_residual: float = 0.0
+    ppe_rows: int = 0
+    n_surface: int = 0
+    unconnected: int = 0
+    collisions: int = 0
+    timings: dict = field(default_factory=dict)
+
+
+@nb.njit(cache=True)
+def _all_finite(a):
+    for v in a.ravel():
+        if not np.isfinite(v):
+            return False
+    return True
+
+
+class Stepper:
+    """Advances a particle set by one time step; holds the work arrays between steps."""
+
+    def __init__(self, case: CaseConfig, particles: Particles):
+        self.case = case
+        self.derived: DerivedConstants = case.derived()
+        self.particles = particles
+        d = self.derived
+        self.neighbors = VerletNeighbors(cutoff=d.largest_radius,
+                                         skin=NEIGHBOUR_SKIN * d.spacing)
+        n, dim = particles.position.shape
+        self._acc = np.zeros((n, dim))
+        self._grad = np.zeros((n, dim))
+        self._reference = np.zeros(n)
+        self.surface_detector = SURFACE_DETECTORS[case.scheme.surface_detection]
+        self.source_term = SOURCE_TERMS[case.scheme.source_term]
+        self.step_index = 0
+        self.time = 0.0
+        self.timings = {"neighbors": 0.0, "explicit": 0.0, "ppe_assembly": 0.0,
+                        "ppe_solve": 0.0, "gradient": 0.0}
+
+    def step(self) -> StepStats:
+        case, d, p = self.case, self.derived, self.particles
+        dt, rho = case.time.dt, case.physics.density
+        scheme = case.scheme
+        pos, vel, kind = p.position, p.velocity, p.kind
+        clock = _time.perf_counter
+        stats = StepStats(step=self.step_index + 1)
+
+        # 1. explicit forces at r^k and the explicit move.
+        t0 = clock()
+        nl = self.neighbors.update(pos)
+        t1 = clock()
+        ops.viscous_gravity_acceleration(pos, vel, kind, nl.indptr, nl.indices, d.re_laplacian,
+                                         d.n0_laplacian, d.lam, case.physics.kinematic_viscosity,
+                                         case.physics.gravity, self._acc)
+        ops.explicit_move(pos, vel, self._acc, kind, dt)
+        t2 = clock()
+        # 2. collision model, on the moved positions.
+        if scheme.collision:
+            nl = self.neighbors.update(pos)
+            stats.collisions = ops.collide(pos, vel, kind, nl.indptr, nl.indices,
+                                           scheme.collision_distance * d.spacing,
+                                           scheme.restitution, dt)
+        t3 = clock()
+        # 3. number density n* at r*.
+        nl = self.neighbors.update(pos)
+        t4 = clock()
+        ops.number_density(pos, nl.indptr, nl.indices, d.re_number_density, p.number_density)
+        # 4. free surface.
+        surface = self.surface_detector(SurfaceContext(
+            number_density=p.number_density, kind=kind, n0=d.n0_number_density,
+            threshold=scheme.surface_threshold))
+        p.surface[:] = surface
+        # 5. PPE.
+        source = self.source_term(SourceContext(
+            number_density=p.number_density, n0=d.n0_number_density, dt=dt, density=rho,
+            relaxation=scheme.relaxation))
+        system = assemble_ppe(pos, kind, surface, nl.indptr, nl.indices, d.re_laplacian,
+                              d.n0_laplacian, d.lam, rho, scheme.compressibility, dt)
+        t5 = clock()
+        rows = system.inner
+        result = solve(case.solver.method, system.matrix, source[rows], p.pressure_raw[rows],
+                       case.solver.rtol, case.solver.max_iterations)
+        t6 = clock()
+        p.pressure_raw[:] = 0.0
+        p.pressure_raw[rows] = result.x
+        # 6. clamping acts on the pressure used, never on the stored raw solution.
+        if scheme.clamp_negative_pressure:
+            np.maximum(p.pressure_raw, 0.0, out=p.pressure)
+        else:
+            p.pressure[:] = p.pressure_raw
+        # 7. pressure gradient and 8. correction.
+        if scheme.gradient == "minimum-pressure":
+            ops.minimum_neighbour_pressure(pos, p.pressure, kind, nl.indptr, nl.indices,
+                                           d.re_gradient, self._reference)
+            reference = self._reference
+        else:
+            reference = p.pressure
+        ops.pressure_gradient(pos, p.pressure, reference, kind, nl.indptr, nl.indices,
+                              d.re_gradient, d.n0_gradient, self._grad)
+        ops.pressure_correction(pos, vel, self._grad, kind, dt, rho)
+        t7 = clock()
+
+        self.step_index += 1
+        self.time = self.step_index * dt
+        if not (_all_finite(pos) and _all_finite(vel)):
+            raise SimulationError(f"step {self.step_index} (t = {self.time:.6g} s): "
+                                  "non-finite particle position or velocity")
+        tm = self.timings
+        tm["neighbors"] += (t1 - t0) + (t4 - t3)
+        tm["explicit"] += (t2 - t1) + (t3 - t2)
+        tm["ppe_assembly"] += t5 - t4
+        tm["ppe_solve"] += t6 - t5
+        tm["gradient"] += t7 - t6
+        stats.time = self.time
+        stats.ppe_iterations = result.iterations
+        stats.ppe_residual = result.residual
+        stats.ppe_rows = int(rows.shape[0])
+        stats.n_surface = int(np.count_nonzero(surface))
+        stats.unconnected = system.unconnected
+        return stats
