@@ -56,7 +56,9 @@ def _bin_particles(pos, origin, inv_h, dims):
 
 
 @nb.njit(cache=True, parallel=True)
-def _count_pairs(pos, origin, inv_h, dims, start, order, offsets, r2):
+def _scan_pairs(pos, origin, inv_h, dims, start, order, offsets, r2, fill, indptr, indices):
+    """Scan the 3^d cells around each particle. With ``fill`` False, return the number of
+    neighbours per particle; with ``fill`` True, write them into ``indices`` at ``indptr``."""
     n, d = pos.shape
     counts = np.zeros(n, dtype=np.int64)
     for i in nb.prange(n):
@@ -64,7 +66,8 @@ def _count_pairs(pos, origin, inv_h, dims, start, order, offsets, r2):
         for k in range(d):
             ck = int((pos[i, k] - origin[k]) * inv_h)
             ci[k] = min(ck, dims[k] - 1)
-        m = 0
+        m = indptr[i] if fill else 0
+        found = 0
         for o in range(offsets.shape[0]):
             c = 0
             valid = True
@@ -85,42 +88,11 @@ def _count_pairs(pos, origin, inv_h, dims, start, order, offsets, r2):
                     diff = pos[j, k] - pos[i, k]
                     dist2 += diff * diff
                 if dist2 < r2:
-                    m += 1
-        counts[i] = m
+                    if fill:
+                        indices[m + found] = j
+                    found += 1
+        counts[i] = found
     return counts
-
-
-@nb.njit(cache=True, parallel=True)
-def _fill_pairs(pos, origin, inv_h, dims, start, order, offsets, r2, indptr, indices):
-    n, d = pos.shape
-    for i in nb.prange(n):
-        ci = np.empty(d, dtype=np.int64)
-        for k in range(d):
-            ck = int((pos[i, k] - origin[k]) * inv_h)
-            ci[k] = min(ck, dims[k] - 1)
-        m = indptr[i]
-        for o in range(offsets.shape[0]):
-            c = 0
-            valid = True
-            for k in range(d):
-                ck = ci[k] + offsets[o, k]
-                if ck < 0 or ck >= dims[k]:
-                    valid = False
-                    break
-                c = c * dims[k] + ck
-            if not valid:
-                continue
-            for s in range(start[c], start[c + 1]):
-                j = order[s]
-                if j == i:
-                    continue
-                dist2 = 0.0
-                for k in range(d):
-                    diff = pos[j, k] - pos[i, k]
-                    dist2 += diff * diff
-                if dist2 < r2:
-                    indices[m] = j
-                    m += 1
 
 
 @nb.njit(cache=True, parallel=True)
@@ -169,11 +141,13 @@ def build_neighbor_list(pos: np.ndarray, search_radius: float) -> NeighborList:
     offsets = _cell_offsets(dim)
     inv_h = 1.0 / h
     _, start, order = _bin_particles(pos, lo, inv_h, dims)
-    counts = _count_pairs(pos, lo, inv_h, dims, start, order, offsets, h * h)
     indptr = np.zeros(n + 1, dtype=np.int64)
+    indices = np.empty(0, dtype=np.int64)
+    counts = _scan_pairs(pos, lo, inv_h, dims, start, order, offsets, h * h, False, indptr,
+                         indices)
     np.cumsum(counts, out=indptr[1:])
     indices = np.empty(indptr[-1], dtype=np.int64)
-    _fill_pairs(pos, lo, inv_h, dims, start, order, offsets, h * h, indptr, indices)
+    _scan_pairs(pos, lo, inv_h, dims, start, order, offsets, h * h, True, indptr, indices)
     return NeighborList(indptr, indices, search_radius)
 
 

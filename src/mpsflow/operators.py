@@ -15,6 +15,16 @@ FLUID, WALL, DUMMY = 0, 1, 2
 
 
 @nb.njit(cache=True, inline="always")
+def squared_distance(pos, i, j):
+    """|r_j - r_i|^2 for any dimension."""
+    s = 0.0
+    for k in range(pos.shape[1]):
+        diff = pos[j, k] - pos[i, k]
+        s += diff * diff
+    return s
+
+
+@nb.njit(cache=True, inline="always")
 def weight(r, re):
     """Eq. (4): w(r) = re/r - 1 for 0 < r < re, 0 otherwise."""
     if r <= 0.0 or r >= re:
@@ -30,10 +40,7 @@ def number_density(pos, indptr, indices, re, out):
         s = 0.0
         for m in range(indptr[i], indptr[i + 1]):
             j = indices[m]
-            r2 = 0.0
-            for k in range(d):
-                diff = pos[j, k] - pos[i, k]
-                r2 += diff * diff
+            r2 = squared_distance(pos, i, j)
             s += weight(np.sqrt(r2), re)
         out[i] = s
 
@@ -46,10 +53,7 @@ def neighbour_count(pos, indptr, indices, re, out):
         c = 0
         for m in range(indptr[i], indptr[i + 1]):
             j = indices[m]
-            r2 = 0.0
-            for k in range(d):
-                diff = pos[j, k] - pos[i, k]
-                r2 += diff * diff
+            r2 = squared_distance(pos, i, j)
             if r2 < re * re:
                 c += 1
         out[i] = c
@@ -64,10 +68,7 @@ def laplacian_scalar(pos, phi, indptr, indices, re, n0, lam, out):
         s = 0.0
         for m in range(indptr[i], indptr[i + 1]):
             j = indices[m]
-            r2 = 0.0
-            for k in range(d):
-                diff = pos[j, k] - pos[i, k]
-                r2 += diff * diff
+            r2 = squared_distance(pos, i, j)
             s += (phi[j] - phi[i]) * weight(np.sqrt(r2), re)
         out[i] = coef * s
 
@@ -82,10 +83,7 @@ def gradient_scalar(pos, phi, indptr, indices, re, n0, out):
             out[i, k] = 0.0
         for m in range(indptr[i], indptr[i + 1]):
             j = indices[m]
-            r2 = 0.0
-            for k in range(d):
-                diff = pos[j, k] - pos[i, k]
-                r2 += diff * diff
+            r2 = squared_distance(pos, i, j)
             w = weight(np.sqrt(r2), re)
             if w == 0.0:
                 continue
@@ -111,10 +109,7 @@ def viscous_gravity_acceleration(pos, vel, kind, indptr, indices, re, n0, lam, n
             continue
         for m in range(indptr[i], indptr[i + 1]):
             j = indices[m]
-            r2 = 0.0
-            for k in range(d):
-                diff = pos[j, k] - pos[i, k]
-                r2 += diff * diff
+            r2 = squared_distance(pos, i, j)
             w = weight(np.sqrt(r2), re)
             if w == 0.0:
                 continue
@@ -142,7 +137,8 @@ def collide(pos, vel, kind, indptr, indices, distance, restitution, dt):
     Approaching pairs closer than ``distance`` exchange the normal momentum share
     (1 + e) m_j/(m_i + m_j) v_n with equal masses; partners' velocities are those before the
     collision step; each fluid particle then moves by its velocity change times dt.
-    Returns the number of colliding pairs.
+    Returns the number of impulses applied, counted from each fluid particle's side (a
+    fluid-fluid pair that collides counts twice, a fluid-wall pair once).
     """
     n, d = pos.shape
     old = vel.copy()
@@ -152,10 +148,7 @@ def collide(pos, vel, kind, indptr, indices, distance, restitution, dt):
             continue
         for m in range(indptr[i], indptr[i + 1]):
             j = indices[m]
-            r2 = 0.0
-            for k in range(d):
-                diff = pos[j, k] - pos[i, k]
-                r2 += diff * diff
+            r2 = squared_distance(pos, i, j)
             if r2 >= distance * distance or r2 == 0.0:
                 continue
             r = np.sqrt(r2)
@@ -184,10 +177,7 @@ def minimum_neighbour_pressure(pos, pressure, kind, indptr, indices, re, out):
             j = indices[m]
             if kind[j] == DUMMY:
                 continue
-            r2 = 0.0
-            for k in range(d):
-                diff = pos[j, k] - pos[i, k]
-                r2 += diff * diff
+            r2 = squared_distance(pos, i, j)
             if r2 < re * re and pressure[j] < lo:
                 lo = pressure[j]
         out[i] = lo
@@ -211,10 +201,7 @@ def pressure_gradient(pos, pressure, reference, kind, indptr, indices, re, n0, o
             j = indices[m]
             if kind[j] == DUMMY:
                 continue
-            r2 = 0.0
-            for k in range(d):
-                diff = pos[j, k] - pos[i, k]
-                r2 += diff * diff
+            r2 = squared_distance(pos, i, j)
             w = weight(np.sqrt(r2), re)
             if w == 0.0:
                 continue

@@ -17,7 +17,7 @@ import numba as nb
 import numpy as np
 import scipy.sparse as sp
 
-from ..operators import DUMMY, weight
+from ..operators import DUMMY, squared_distance, weight
 
 
 @nb.njit(cache=True)
@@ -56,10 +56,7 @@ def _connected_to_surface(pos, kind, surface, indptr, indices, re):
             j = indices[m]
             if reached[j] or kind[j] == DUMMY:
                 continue
-            r2 = 0.0
-            for k in range(d):
-                diff = pos[j, k] - pos[i, k]
-                r2 += diff * diff
+            r2 = squared_distance(pos, i, j)
             if r2 < re * re:
                 reached[j] = True
                 queue[tail] = j
@@ -79,11 +76,9 @@ def _row_counts(pos, kind, row_of, inner, indptr, indices, re):
             j = indices[m]
             if row_of[j] < 0:
                 continue
-            r2 = 0.0
-            for k in range(d):
-                diff = pos[j, k] - pos[i, k]
-                r2 += diff * diff
-            if r2 < re * re:
+            # The same test as _fill_rows: a pair counts only where its weight is non-zero
+            # (coincident particles and pairs at r = re get w = 0 and no matrix entry).
+            if weight(np.sqrt(squared_distance(pos, i, j)), re) > 0.0:
                 c += 1
         counts[r] = c
     return counts
@@ -103,10 +98,7 @@ def _fill_rows(pos, kind, row_of, inner, indptr, indices, re, coef, diag_extra, 
             j = indices[m]
             if kind[j] == DUMMY:
                 continue
-            r2 = 0.0
-            for k in range(d):
-                diff = pos[j, k] - pos[i, k]
-                r2 += diff * diff
+            r2 = squared_distance(pos, i, j)
             w = weight(np.sqrt(r2), re)
             if w == 0.0:
                 continue
