@@ -79,6 +79,95 @@ def run(
         typer.echo(f"outputs in {target}")
 
 
+def _sweep_progress(total: int, enabled: bool):
+    """A rich progress bar for a sweep: cases done, running, failed, ETA."""
+    import contextlib
+
+    if not enabled:
+        return contextlib.nullcontext(None)
+    from rich.progress import (BarColumn, Progress, TextColumn, TimeElapsedColumn,
+                               TimeRemainingColumn)
+
+    return Progress(TextColumn("[bold]cases {task.completed:.0f}/{task.total:.0f}"), BarColumn(),
+                    TextColumn("running {task.fields[running]}, failed {task.fields[failed]}"),
+                    TextColumn("ETA"), TimeRemainingColumn(), TimeElapsedColumn())
+
+
+def _run_with_progress(total: int, quiet: bool, work):
+    bar = _sweep_progress(total, not quiet)
+    with bar as progress:
+        callback = None
+        if progress is not None:
+            task = progress.add_task("sweep", total=total, running=0, failed=0)
+
+            def callback(state):
+                progress.update(task, completed=state["done"], running=state["running"],
+                                failed=state["failed"])
+        return work(callback)
+
+
+@app.command()
+def sweep(
+    case: str = typer.Argument(..., help="built-in case name or case file"),
+    grid: List[str] = typer.Option(..., "--grid", "-g", metavar="KEY=V1,V2,...",
+                                   help="values of a case key; KEY may be 'a+b' (set together) "
+                                   "or 're' (all three radii)"),
+    set_: Optional[List[str]] = typer.Option(None, "--set", "-s", metavar="KEY=VALUE",
+                                             help="override applied to every case"),
+    out: Path = typer.Option(..., "--out", "-o", help="sweep directory (resumable)"),
+    workers: int = typer.Option(2, "--workers", "-w", min=1,
+                                help="local dask.distributed workers (1: run in this process)"),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler",
+                                            help="address of an existing Dask scheduler"),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+) -> None:
+    """Run every combination of the grid as its own case directory and collect one table."""
+    from .studies.sweep import parse_grid, plan_sweep, run_sweep
+
+    try:
+        cases_planned = plan_sweep(case, parse_grid(grid), out, _overrides(set_ or []))
+    except CaseError as err:
+        _fail(str(err), EXIT_BAD_INPUT)
+    results = _run_with_progress(len(cases_planned), quiet, lambda cb: run_sweep(
+        cases_planned, out, workers=workers, scheduler=scheduler, progress=cb))
+    failed = [r for r in results if r.status == "failed"]
+    if not quiet:
+        typer.echo((out / "sweep.md").read_text())
+    typer.echo(f"{len(results)} cases: {len(results) - len(failed)} finished, "
+               f"{len(failed)} failed; table in {out / 'sweep.csv'}")
+    if failed:
+        raise typer.Exit(EXIT_SIMULATION_FAILED)
+
+
+@app.command()
+def study(
+    name: str = typer.Argument(..., help="negative-pressure"),
+    out: Path = typer.Option(Path("runs/negative-pressure"), "--out", "-o"),
+    workers: int = typer.Option(2, "--workers", "-w", min=1),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler"),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+) -> None:
+    """Run a built-in study; 'negative-pressure' reruns the paper's Table 2/3 study."""
+    if name != "negative-pressure":
+        _fail(f"study {name!r}: unknown (available: negative-pressure)", EXIT_BAD_INPUT)
+    from .studies.negative_pressure import plan_study, run_study
+
+    try:
+        total = sum(len(v) for v in plan_study(out).values())
+    except CaseError as err:
+        _fail(str(err), EXIT_BAD_INPUT)
+    result = _run_with_progress(total, quiet, lambda cb: run_study(
+        out, workers=workers, scheduler=scheduler, progress=cb))
+    if "failed" in result:
+        for case_name, message in result["failed"]:
+            typer.echo(f"failed: {case_name}: {message}", err=True)
+        raise typer.Exit(EXIT_SIMULATION_FAILED)
+    for table in ("dt_sweep.md", "table3_re-all.md", "table3_re-ppe.md", "diagnosis.md"):
+        typer.echo(f"## {table}\n" + (out / table).read_text())
+    typer.echo("trends: " + ", ".join(f"{k} = {v}" for k, v in result["trends"].items()))
+    typer.echo(f"report: {out / 'report.md'}")
+
+
 @app.command()
 def plot(run_dir: Path = typer.Argument(..., help="directory of a finished run")) -> None:
     """Redraw the figures of a finished run from its frames.h5 and diagnostics.csv."""
