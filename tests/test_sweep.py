@@ -109,3 +109,14 @@ def test_negative_pressure_study_shows_the_papers_trends(tmp_path):
     start = report.index("## re x dL grid")
     end = report.index("## Diagnosis per particle")
     assert report[start:end] in docs
+
+
+def test_sweep_submits_to_an_existing_scheduler(tmp_path):
+    from distributed import LocalCluster
+
+    cases = plan_sweep("dam-break", {"time.dt": [0.002]}, tmp_path, TINY)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster:
+        results = run_sweep(cases, tmp_path, scheduler=cluster.scheduler_address)
+    assert [r.status for r in results] == ["done"]
+    assert results[0].summary["steps"] == 2

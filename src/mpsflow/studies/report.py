@@ -5,11 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-
-def _md_table(header, rows) -> str:
-    lines = ["| " + " | ".join(str(h) for h in header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(str(v) for v in row) + " |" for row in rows]
-    return "\n".join(lines) + "\n"
+from .negative_pressure import _md_table
 
 
 def write_report(out: Path, dt_header, dt_rows, table_all: str, table_ppe: str,
