@@ -169,6 +169,36 @@ def study(
 
 
 @app.command()
+def compare(
+    presets: str = typer.Option("standard,textbook,tanaka-masunaga,khayyer-gotoh,"
+                                "truncation-aware", "--presets", "-p",
+                                help="comma-separated scheme presets"),
+    out: Path = typer.Option(Path("runs/compare"), "--out", "-o"),
+    workers: int = typer.Option(2, "--workers", "-w", min=1),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler"),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+) -> None:
+    """Compare scheme presets on the hydrostatic tank, the Table-3 grid and the dam break."""
+    from .config import PRESETS
+    from .studies.compare import plan_compare, run_compare
+
+    names = [p.strip() for p in presets.split(",") if p.strip()]
+    unknown = [p for p in names if p not in PRESETS]
+    if not names or unknown:
+        _fail(f"--presets: unknown preset {', '.join(unknown) or '(none given)'} "
+              f"(available: {', '.join(PRESETS)})", EXIT_BAD_INPUT)
+    try:
+        plan = plan_compare(names, out)
+    except CaseError as err:
+        _fail(str(err), EXIT_BAD_INPUT)
+    total = sum(len(c) for groups in plan.values() for c in groups.values())
+    _run_with_progress(total, quiet, lambda cb: run_compare(
+        out, names, workers=workers, scheduler=scheduler, progress=cb))
+    typer.echo((out / "compare.md").read_text())
+    typer.echo(f"report: {out / 'remedies.md'}")
+
+
+@app.command()
 def plot(run_dir: Path = typer.Argument(..., help="directory of a finished run")) -> None:
     """Redraw the figures of a finished run from its frames.h5 and diagnostics.csv."""
     from .plotting import plot_run

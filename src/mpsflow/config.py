@@ -98,23 +98,33 @@ class TimeSettings(_Section):
     end_time: PositiveFloat = 1.0
 
 
-SourceTerm = Literal["standard"]
-GradientModel = Literal["standard", "minimum-pressure"]
-SurfaceDetection = Literal["number-density"]
+# Names of the strategies in mpsflow.pressure (a test keeps the two lists equal).
+SourceTerm = Literal["standard", "tanaka-masunaga", "kondo-koshizuka", "khayyer-gotoh",
+                     "truncation-aware", "truncation-aware-density"]
+GradientModel = Literal["standard", "minimum-pressure", "cmps", "corrected"]
+SurfaceDetection = Literal["number-density", "neighbour-count", "combined", "centroid"]
+PresetName = Literal["standard", "textbook", "tanaka-masunaga", "khayyer-gotoh",
+                     "truncation-aware"]
 
 
 class SchemeSettings(_Section):
     """Numerical scheme; ``preset`` provides every option left out of the case file."""
 
-    preset: Literal["standard", "textbook"] = "standard"
+    preset: PresetName = "standard"
     source_term: SourceTerm = "standard"
     relaxation: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
-        1.0, description="gamma in b = gamma (n* - n0) / (dt^2 n0)")
+        1.0, description="gamma: the density-error coefficient of the source term")
     compressibility: NonNegativeFloat = Field(0.0, description="kappa [1/Pa] on the PPE diagonal")
     gradient: GradientModel = "standard"
     surface_detection: SurfaceDetection = "number-density"
     surface_threshold: Annotated[float, Field(gt=0.0, lt=1.0)] = Field(
         0.97, description="beta: free surface where n* < beta n0")
+    neighbour_threshold: Annotated[float, Field(gt=0.0, lt=1.0)] = Field(
+        0.80, description="beta_N: neighbour-count surface test N < beta_N N0")
+    centroid_threshold: Annotated[float, Field(gt=0.0, lt=1.0)] = Field(
+        0.2, description="delta: centroid test keeps a surface flag if |sigma| >= delta l0")
+    kk_alpha: NonNegativeFloat = Field(1.0, description="Kondo-Koshizuka second-difference term")
+    kk_beta: NonNegativeFloat = Field(1.0, description="Kondo-Koshizuka first-difference term")
     clamp_negative_pressure: bool = False
     collision: bool = False
     collision_distance: Annotated[float, Field(gt=0.0, lt=1.0)] = Field(
@@ -139,20 +149,41 @@ class OutputSettings(_Section):
 # Preset values for the scheme section (and the radii a preset implies). "standard" is the
 # paper's method as written (eq. 9 with gamma = 1, kappa = 0, eq. 6 gradient, raw pressure);
 # "textbook" is the sample code mps.c of Koshizuka et al. (2014), see mps-notes section 1.9.
+_BASE_SCHEME = dict(source_term="standard", relaxation=1.0, compressibility=0.0,
+                    gradient="standard", surface_detection="number-density",
+                    surface_threshold=0.97, neighbour_threshold=0.80, centroid_threshold=0.2,
+                    kk_alpha=1.0, kk_beta=1.0, clamp_negative_pressure=False, collision=False,
+                    collision_distance=0.5, restitution=0.2)
+# The stabilisers every dam-break-capable preset shares: P-hat gradient, clamping of the
+# pressure used (the raw solution is kept), Koshizuka's collision model.
+_STABILISED = dict(gradient="minimum-pressure", clamp_negative_pressure=True, collision=True)
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
-    "standard": {
-        "scheme": dict(source_term="standard", relaxation=1.0, compressibility=0.0,
-                       gradient="standard", surface_detection="number-density",
-                       surface_threshold=0.97, clamp_negative_pressure=False, collision=False,
-                       collision_distance=0.5, restitution=0.2),
+    "standard": {"scheme": dict(_BASE_SCHEME), "radii": {}},
+    "textbook": {
+        "scheme": {**_BASE_SCHEME, **_STABILISED, "relaxation": 0.2,
+                   "compressibility": 0.45e-9},
+        "radii": {"laplacian": 3.1},
+    },
+    # Tanaka & Masunaga (2010): divergence source + gamma = 0.01 density term, neighbour-count
+    # surface (0.80), quasi-compressibility kappa (Koshizuka-lab input values).
+    "tanaka-masunaga": {
+        "scheme": {**_BASE_SCHEME, **_STABILISED, "source_term": "tanaka-masunaga",
+                   "relaxation": 0.01, "compressibility": 0.45e-9,
+                   "surface_detection": "neighbour-count", "neighbour_threshold": 0.80},
         "radii": {},
     },
-    "textbook": {
-        "scheme": dict(source_term="standard", relaxation=0.2, compressibility=0.45e-9,
-                       gradient="minimum-pressure", surface_detection="number-density",
-                       surface_threshold=0.97, clamp_negative_pressure=True, collision=True,
-                       collision_distance=0.5, restitution=0.2),
-        "radii": {"laplacian": 3.1},
+    # Khayyer & Gotoh (2009-2011): HS + ECS source and the corrected (GC) gradient.
+    "khayyer-gotoh": {
+        "scheme": {**_BASE_SCHEME, **_STABILISED, "source_term": "khayyer-gotoh",
+                   "gradient": "corrected"},
+        "radii": {},
+    },
+    # This project's remedy: no tension from kernel truncation (see pressure/sources.py).
+    "truncation-aware": {
+        "scheme": {**_BASE_SCHEME, **_STABILISED, "source_term": "truncation-aware",
+                   "relaxation": 0.01, "compressibility": 0.45e-9,
+                   "surface_detection": "neighbour-count"},
+        "radii": {},
     },
 }
 

@@ -184,12 +184,10 @@ def minimum_neighbour_pressure(pos, pressure, kind, indptr, indices, re, out):
 
 
 @nb.njit(cache=True, parallel=True)
-def pressure_gradient(pos, pressure, reference, kind, indptr, indices, re, n0, out):
-    """Eq. (6) on the pressure for fluid particles: d/n0 sum_j (P_j - P_ref,i)/r^2 r_ij w_ij.
-
-    ``reference`` is P_i itself (standard model) or P-hat_i (minimum-pressure model).
-    Dummy particles are skipped (mps.c calPressureGradient).
-    """
+def _pair_pressure_gradient(pos, pressure, reference, kind, indptr, indices, re, n0, symmetric,
+                            out):
+    """d/n0 sum_j c_ij (r_j - r_i) w_ij / r_ij^2 over non-dummy neighbours of fluid particles,
+    with c_ij = P_j - P_ref,i, plus P_i - P_ref,j when ``symmetric`` (the CMPS pair term)."""
     n, d = pos.shape
     coef = d / n0
     for i in nb.prange(n):
@@ -205,9 +203,29 @@ def pressure_gradient(pos, pressure, reference, kind, indptr, indices, re, n0, o
             w = weight(np.sqrt(r2), re)
             if w == 0.0:
                 continue
-            f = coef * (pressure[j] - reference[i]) * w / r2
+            c = pressure[j] - reference[i]
+            if symmetric:
+                c += pressure[i] - reference[j]
+            f = coef * c * w / r2
             for k in range(d):
                 out[i, k] += f * (pos[j, k] - pos[i, k])
+
+
+@nb.njit(cache=True)
+def pressure_gradient(pos, pressure, reference, kind, indptr, indices, re, n0, out):
+    """Eq. (6) on the pressure for fluid particles: d/n0 sum_j (P_j - P_ref,i)/r^2 r_ij w_ij.
+
+    ``reference`` is P_i itself (standard model) or P-hat_i (minimum-pressure model).
+    Dummy particles are skipped (mps.c calPressureGradient).
+    """
+    _pair_pressure_gradient(pos, pressure, reference, kind, indptr, indices, re, n0, False, out)
+
+
+@nb.njit(cache=True)
+def cmps_pressure_gradient(pos, pressure, p_hat, kind, indptr, indices, re, n0, out):
+    """CMPS gradient (Khayyer & Gotoh 2008): d/n0 sum_j [(P_i + P_j) - (P-hat_i + P-hat_j)]
+    r_ij w_ij / r_ij^2; antisymmetric pair terms conserve linear momentum among fluid pairs."""
+    _pair_pressure_gradient(pos, pressure, p_hat, kind, indptr, indices, re, n0, True, out)
 
 
 @nb.njit(cache=True, parallel=True)
@@ -221,3 +239,112 @@ def pressure_correction(pos, vel, grad, kind, dt, rho):
             a = -grad[i, k] / rho
             vel[i, k] += dt * a
             pos[i, k] += dt * dt * a
+
+
+@nb.njit(cache=True, parallel=True)
+def velocity_divergence(pos, vel, indptr, indices, re, n0, out):
+    """<div u>_i = d/n0 sum_j (u_j - u_i).(r_j - r_i)/r_ij^2 w_ij (mps-notes 1.3).
+
+    Wall and dummy neighbours count with their stored (zero) velocity.
+    """
+    n, d = pos.shape
+    coef = d / n0
+    for i in nb.prange(n):
+        s = 0.0
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            r2 = squared_distance(pos, i, j)
+            w = weight(np.sqrt(r2), re)
+            if w == 0.0:
+                continue
+            dot = 0.0
+            for k in range(d):
+                dot += (vel[j, k] - vel[i, k]) * (pos[j, k] - pos[i, k])
+            s += dot * w / r2
+        out[i] = coef * s
+
+
+@nb.njit(cache=True, parallel=True)
+def number_density_rate(pos, vel, indptr, indices, re, out):
+    """Analytic Dn_i/Dt = -sum_j re/r_ij^3 (r_j - r_i).(u_j - u_i) for w = re/r - 1
+    (Khayyer & Gotoh 2009, HS source; mps-notes 3.6). Positive when particles approach."""
+    n, d = pos.shape
+    for i in nb.prange(n):
+        s = 0.0
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            r2 = squared_distance(pos, i, j)
+            if r2 >= re * re or r2 == 0.0:
+                continue
+            dot = 0.0
+            for k in range(d):
+                dot += (vel[j, k] - vel[i, k]) * (pos[j, k] - pos[i, k])
+            s -= re * dot / (r2 * np.sqrt(r2))
+        out[i] = s
+
+
+@nb.njit(cache=True, parallel=True)
+def centroid_deviation(pos, indptr, indices, re, out):
+    """|sigma_i| with sigma_i = sum_j w_ij (r_j - r_i) / sum_j w_ij (Tsukamoto et al. 2016, NPCD)."""
+    n, d = pos.shape
+    for i in nb.prange(n):
+        acc = np.zeros(d)
+        total = 0.0
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            w = weight(np.sqrt(squared_distance(pos, i, j)), re)
+            if w == 0.0:
+                continue
+            total += w
+            for k in range(d):
+                acc[k] += w * (pos[j, k] - pos[i, k])
+        s = 0.0
+        if total > 0.0:
+            for k in range(d):
+                s += (acc[k] / total) ** 2
+        out[i] = np.sqrt(s)
+
+
+@nb.njit(cache=True, parallel=True)
+def corrected_pressure_gradient(pos, pressure, reference, kind, indptr, indices, re, n0, out):
+    """Gradient with the corrective matrix (GC; Khayyer & Gotoh 2011, mps-notes 3.6):
+    C_i = [1/n0 sum_j w_ij r_ij (x) r_ij / r_ij^2]^-1, grad P_i = 1/n0 sum_j
+    (P_j - P_ref,i)/r_ij^2 w_ij C_i r_ij. On a full lattice C = d I (the standard model);
+    a particle whose moment matrix is near singular (too few neighbours) falls back to d I."""
+    n, d = pos.shape
+    for i in nb.prange(n):
+        for k in range(d):
+            out[i, k] = 0.0
+        if kind[i] != FLUID:
+            continue
+        moment = np.zeros((d, d))
+        raw = np.zeros(d)
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            if kind[j] == DUMMY:
+                continue
+            r2 = squared_distance(pos, i, j)
+            w = weight(np.sqrt(r2), re)
+            if w == 0.0:
+                continue
+            f = (pressure[j] - reference[i]) * w / r2
+            for a in range(d):
+                raw[a] += f * (pos[j, a] - pos[i, a])
+                for b in range(d):
+                    moment[a, b] += w * (pos[j, a] - pos[i, a]) * (pos[j, b] - pos[i, b]) / r2
+        for a in range(d):
+            for b in range(d):
+                moment[a, b] /= n0
+        det = np.linalg.det(moment)
+        # The moment matrix of a full lattice is I/d; below a tenth of that the inverse would
+        # amplify noise, so keep the standard factor d.
+        if abs(det) > 0.1 / d ** d:
+            corr = np.linalg.inv(moment)
+            for a in range(d):
+                s = 0.0
+                for b in range(d):
+                    s += corr[a, b] * raw[b]
+                out[i, a] = s / n0
+        else:
+            for a in range(d):
+                out[i, a] = d * raw[a] / n0

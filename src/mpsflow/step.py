@@ -25,6 +25,8 @@ from .neighbors import VerletNeighbors
 from .particles import Particles
 from .pressure import SOURCE_TERMS, SURFACE_DETECTORS, SourceContext, SurfaceContext
 from .pressure import assemble_ppe, solve
+from .pressure.gradients import GRADIENTS
+from .pressure.sources import NEEDS_START_RATE
 
 # Skin of the Verlet neighbour list, in units of l0: the list is rebuilt when a particle has
 # moved more than half of it.
@@ -68,6 +70,12 @@ class Stepper:
         self._reference = np.zeros(n)
         self.surface_detector = SURFACE_DETECTORS[case.scheme.surface_detection]
         self.source_term = SOURCE_TERMS[case.scheme.source_term]
+        self.gradient = GRADIENTS[case.scheme.gradient]
+        self.needs_start_rate = case.scheme.source_term in NEEDS_START_RATE
+        self.n_start = np.zeros(n)  # n^k
+        self.n_previous: np.ndarray | None = None  # n^(k-1)
+        self.neighbour_count = np.zeros(n, dtype=np.int64)
+        self.rate_start = np.zeros(n)
         self.step_index = 0
         self.time = 0.0
         self.timings = {"neighbors": 0.0, "explicit": 0.0, "ppe_assembly": 0.0,
@@ -85,6 +93,16 @@ class Stepper:
         t0 = clock()
         nl = self.neighbors.update(pos)
         t1 = clock()
+        # n^k (and its rate) at the start of the step, for the sources that use them.
+        if self.n_previous is None:
+            ops.number_density(pos, nl.indptr, nl.indices, d.re_number_density, self.n_start)
+            self.n_previous = self.n_start.copy()
+        else:
+            self.n_previous, self.n_start = self.n_start, self.n_previous
+            ops.number_density(pos, nl.indptr, nl.indices, d.re_number_density, self.n_start)
+        if self.needs_start_rate:
+            ops.number_density_rate(pos, vel, nl.indptr, nl.indices, d.re_number_density,
+                                    self.rate_start)
         ops.viscous_gravity_acceleration(pos, vel, kind, nl.indptr, nl.indices, d.re_laplacian,
                                          d.n0_laplacian, d.lam, case.physics.kinematic_viscosity,
                                          case.physics.gravity, self._acc)
@@ -101,15 +119,26 @@ class Stepper:
         nl = self.neighbors.update(pos)
         t4 = clock()
         ops.number_density(pos, nl.indptr, nl.indices, d.re_number_density, p.number_density)
+        ops.neighbour_count(pos, nl.indptr, nl.indices, d.re_number_density,
+                            self.neighbour_count)
         # 4. free surface.
         surface = self.surface_detector(SurfaceContext(
             number_density=p.number_density, kind=kind, n0=d.n0_number_density,
-            threshold=scheme.surface_threshold))
+            threshold=scheme.surface_threshold, neighbour_count=self.neighbour_count,
+            full_count=d.neighbours_number_density,
+            neighbour_threshold=scheme.neighbour_threshold, pos=pos, indptr=nl.indptr,
+            indices=nl.indices, re=d.re_number_density, spacing=d.spacing,
+            centroid_threshold=scheme.centroid_threshold))
         p.surface[:] = surface
         # 5. PPE.
         source = self.source_term(SourceContext(
             number_density=p.number_density, n0=d.n0_number_density, dt=dt, density=rho,
-            relaxation=scheme.relaxation))
+            relaxation=scheme.relaxation, n_start=self.n_start, n_previous=self.n_previous,
+            neighbour_count=self.neighbour_count, full_count=d.neighbours_number_density,
+            pos=pos, vel=vel, indptr=nl.indptr, indices=nl.indices,
+            re_number_density=d.re_number_density, re_laplacian=d.re_laplacian,
+            n0_laplacian=d.n0_laplacian, rate_start=self.rate_start, kk_alpha=scheme.kk_alpha,
+            kk_beta=scheme.kk_beta))
         system = assemble_ppe(pos, kind, surface, nl.indptr, nl.indices, d.re_laplacian,
                               d.n0_laplacian, d.lam, rho, scheme.compressibility, dt)
         t5 = clock()
@@ -125,14 +154,8 @@ class Stepper:
         else:
             p.pressure[:] = p.pressure_raw
         # 7. pressure gradient and 8. correction.
-        if scheme.gradient == "minimum-pressure":
-            ops.minimum_neighbour_pressure(pos, p.pressure, kind, nl.indptr, nl.indices,
-                                           d.re_gradient, self._reference)
-            reference = self._reference
-        else:
-            reference = p.pressure
-        ops.pressure_gradient(pos, p.pressure, reference, kind, nl.indptr, nl.indices,
-                              d.re_gradient, d.n0_gradient, self._grad)
+        self.gradient(pos, p.pressure, kind, nl, d.re_gradient, d.n0_gradient, self._reference,
+                      self._grad)
         ops.pressure_correction(pos, vel, self._grad, kind, dt, rho)
         t7 = clock()
 

@@ -40,8 +40,9 @@ def _cg(a, b, x0, rtol, max_iterations, preconditioner) -> tuple[np.ndarray, int
     def tick(_xk):
         count[0] += 1
 
-    x, info = spla.cg(a, b, x0=x0, rtol=rtol, atol=0.0, maxiter=max_iterations,
-                      M=preconditioner, callback=tick)
+    with np.errstate(invalid="ignore", divide="ignore"):  # a breakdown is reported below
+        x, info = spla.cg(a, b, x0=x0, rtol=rtol, atol=0.0, maxiter=max_iterations,
+                          M=preconditioner, callback=tick)
     return x, count[0], info
 
 
