@@ -20,6 +20,7 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
 EXIT_BAD_INPUT = 2
 EXIT_SIMULATION_FAILED = 3
 EXIT_INTERRUPTED = 130
+EXIT_VALIDATION_FAILED = 1
 
 
 def _fail(message: str, code: int) -> None:
@@ -196,6 +197,41 @@ def compare(
         out, names, workers=workers, scheduler=scheduler, progress=cb))
     typer.echo((out / "compare.md").read_text())
     typer.echo(f"report: {out / 'remedies.md'}")
+
+
+@app.command()
+def validate(
+    resolution: str = typer.Option("coarse", "--resolution", "-r",
+                                   help="coarse, medium or fine (runs every level up to it)"),
+    out: Path = typer.Option(Path("runs/validation"), "--out", "-o"),
+    reference: Optional[Path] = typer.Option(
+        None, "--reference", help="measured P1 series for the MARIN case: CSV with columns "
+        "time, value as T = t sqrt(g/H) and p/(rho g H)"),
+    workers: int = typer.Option(2, "--workers", "-w", min=1),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler"),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+) -> None:
+    """Run the validation cases and write a report; exit 1 when a tolerance is missed."""
+    from .studies.validation import LEVELS, plan_validation, read_reference, run_validation
+
+    if resolution not in LEVELS:
+        _fail(f"--resolution {resolution}: expected one of {', '.join(LEVELS)}", EXIT_BAD_INPUT)
+    try:
+        if reference is not None:
+            read_reference(reference)
+        total = len(plan_validation(out, resolution))
+    except CaseError as err:
+        _fail(str(err), EXIT_BAD_INPUT)
+    summary = _run_with_progress(total, quiet, lambda cb: run_validation(
+        out, resolution, workers=workers, scheduler=scheduler, reference=reference,
+        progress=cb))
+    report = (out / "validation.md").read_text()
+    start = report.index("## Errors and tolerances")
+    typer.echo(report[start:report.index("## Figures")])
+    typer.echo(f"report: {out / 'validation.md'}")
+    if not summary["passed"]:
+        typer.echo("mpsflow: validation failed: a tolerance was missed", err=True)
+        raise typer.Exit(EXIT_VALIDATION_FAILED)
 
 
 @app.command()

@@ -146,6 +146,46 @@ class OutputSettings(_Section):
     figure_times: list[NonNegativeFloat] = Field(default_factory=lambda: [0.02, 0.4, 0.8])
 
 
+Point = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]],
+                  Field(min_length=2, max_length=3)]
+
+
+class PressureProbe(_Section):
+    """Kernel-weighted mean pressure of the fluid within ``radius`` l0 of ``position``, and the
+    mean pressure of the wall particles within one l0 of it (see docs/validation.md)."""
+
+    name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
+    position: Point
+    radius: Annotated[float, Field(gt=0.5, le=8.0)] = 2.1
+
+
+class HeightGauge(_Section):
+    """Water height at ``x``: top of the highest fluid particle within l0/2 of x that has at
+    least ``min_neighbours`` fluid neighbours (isolated droplets are ignored)."""
+
+    name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
+    x: float = Field(allow_inf_nan=False)
+
+
+class WallForce(_Section):
+    """Normal pressure force on a wall segment: l0^(d-1) times the summed pressure of the wall
+    particles inside the box [lower, upper] (per unit depth in 2D). Put the box around the
+    first wall layer only."""
+
+    name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
+    lower: Point
+    upper: Point
+
+
+class InstrumentSettings(_Section):
+    pressure_probes: list[PressureProbe] = Field(default_factory=list)
+    height_gauges: list[HeightGauge] = Field(default_factory=list)
+    wall_forces: list[WallForce] = Field(default_factory=list)
+    min_neighbours: Annotated[int, Field(ge=0, le=100)] = Field(
+        3, description="fluid neighbours within 2.1 l0 for a particle to count in the "
+        "front and the height gauges (drops isolated droplets)")
+
+
 # Preset values for the scheme section (and the radii a preset implies). "standard" is the
 # paper's method as written (eq. 9 with gamma = 1, kappa = 0, eq. 6 gradient, raw pressure);
 # "textbook" is the sample code mps.c of Koshizuka et al. (2014), see mps-notes section 1.9.
@@ -222,6 +262,7 @@ class CaseConfig(_Section):
     scheme: SchemeSettings = Field(default_factory=SchemeSettings)
     solver: SolverSettings = Field(default_factory=SolverSettings)
     output: OutputSettings = Field(default_factory=OutputSettings)
+    instruments: InstrumentSettings = Field(default_factory=InstrumentSettings)
 
     @model_validator(mode="before")
     @classmethod
@@ -275,6 +316,11 @@ class CaseConfig(_Section):
         if cells > 5.0e7:
             raise ValueError(f"particles.spacing = {l0} gives about {cells:.2e} lattice sites; "
                              "above the supported 5e7")
+        names = [i.name for i in (*self.instruments.pressure_probes,
+                                   *self.instruments.height_gauges,
+                                   *self.instruments.wall_forces)]
+        if len(set(names)) != len(names):
+            raise ValueError("instruments: two instruments share a name")
         if self.output.interval < self.time.dt * (1 - 1e-9):
             raise ValueError(f"output.interval = {self.output.interval} is shorter than "
                              f"time.dt = {self.time.dt}")

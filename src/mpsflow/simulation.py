@@ -21,6 +21,7 @@ from .config import CaseConfig
 from .diagnostics import diagnostics_row
 from .errors import CaseError, MPSFlowError
 from .geometry import build_particles
+from .instruments import Instruments
 from .output import DiagnosticsWriter, HDF5Writer, VTUWriter, write_json
 from .particles import DUMMY, FLUID, WALL, Particles
 from .step import Stepper, StepStats
@@ -95,6 +96,8 @@ class Simulation:
             self.diagnostics = DiagnosticsWriter(self.output_dir)
         else:
             self.diagnostics = None
+        self.instruments = Instruments(case, self.particles, self.output_dir)
+        self.readings: list[dict] = []
 
     @property
     def time(self) -> float:
@@ -121,7 +124,7 @@ class Simulation:
             if out is not None:
                 out.mkdir(parents=True, exist_ok=True)
                 (out / "case.toml").write_text(case.to_toml())
-                for w in [*self.writers, self.diagnostics]:
+                for w in [*self.writers, self.diagnostics, self.instruments]:
                     w.open(self)
                     stack.callback(w.close, self)
                 self._write_frame()
@@ -151,6 +154,7 @@ class Simulation:
         self.rows.append(row)
         if self.diagnostics is not None:
             self.diagnostics.row(row)
+        self.readings.append(self.instruments.record(self))
 
     def _summary(self, wall: float) -> dict:
         p, d = self.particles, self.stepper.derived

@@ -1,0 +1,148 @@
+"""Measuring instruments recorded every step to ``instruments.csv``.
+
+Always recorded: the surge front (largest fluid x among particles with at least
+``instruments.min_neighbours`` fluid neighbours within 2.1 l0: isolated droplets do not count),
+fluid particle count and volume (N l0^d), kinetic energy 1/2 rho l0^d sum |u|^2 and potential
+energy rho g l0^d sum y (per unit depth in 2D). Declared in the case file: pressure probes,
+water-height gauges and forces on wall segments (see :mod:`mpsflow.config`).
+
+Probe rule: the fluid value is sum_j w_j P_j / sum_j w_j over fluid particles within the probe
+radius (w = re/r - 1 with re = radius l0, P the pressure used by the gradient); the wall value
+is the mean pressure of wall particles within one l0. A probe on a wall is placed on the wall's
+fluid-side face, half a spacing in front of the first wall layer, so that both sums see their
+particles.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numba as nb
+import numpy as np
+
+from .operators import FLUID, WALL, squared_distance, weight
+
+
+@nb.njit(cache=True)
+def fluid_neighbour_count(pos, kind, indptr, indices, re, out):
+    n = pos.shape[0]
+    for i in range(n):
+        c = 0
+        if kind[i] == FLUID:
+            for m in range(indptr[i], indptr[i + 1]):
+                j = indices[m]
+                if kind[j] == FLUID and squared_distance(pos, i, j) < re * re:
+                    c += 1
+        out[i] = c
+
+
+@nb.njit(cache=True)
+def probe_values(pos, kind, pressure, point, radius, wall_radius):
+    """(kernel-weighted fluid pressure, mean wall pressure) around ``point``; NaN when empty."""
+    n, d = pos.shape
+    sw = 0.0
+    swp = 0.0
+    wall_sum = 0.0
+    wall_n = 0
+    for i in range(n):
+        r2 = 0.0
+        for k in range(d):
+            diff = pos[i, k] - point[k]
+            r2 += diff * diff
+        r = np.sqrt(r2)
+        if kind[i] == FLUID:
+            w = weight(r, radius)
+            if r == 0.0 and radius > 0.0:
+                w = weight(1e-12 * radius, radius)
+            sw += w
+            swp += w * pressure[i]
+        elif kind[i] == WALL and r < wall_radius:
+            wall_sum += pressure[i]
+            wall_n += 1
+    fluid_value = swp / sw if sw > 0.0 else np.nan
+    wall_value = wall_sum / wall_n if wall_n > 0 else np.nan
+    return fluid_value, wall_value
+
+
+@nb.njit(cache=True)
+def column_height(pos, kind, counts, x, half_width, min_neighbours):
+    top = -np.inf
+    for i in range(pos.shape[0]):
+        if kind[i] == FLUID and counts[i] >= min_neighbours and abs(pos[i, 0] - x) < half_width:
+            if pos[i, pos.shape[1] - 1] > top:
+                top = pos[i, pos.shape[1] - 1]
+    return top
+
+
+class Instruments:
+    """Computes one row of instrument readings per step; writes them when given a directory."""
+
+    def __init__(self, case, particles, directory: Path | None):
+        self.case = case
+        self.cfg = case.instruments
+        self.l0 = case.particles.spacing
+        self.dim = particles.position.shape[1]
+        self.counts = np.zeros(particles.n, dtype=np.int64)
+        self.columns = ["time", "step", "front_x_clean", "n_fluid", "volume", "kinetic_energy",
+                        "potential_energy"]
+        for p in self.cfg.pressure_probes:
+            self.columns += [f"{p.name}_fluid", f"{p.name}_wall"]
+        for g in self.cfg.height_gauges:
+            self.columns.append(g.name)
+        for f in self.cfg.wall_forces:
+            self.columns.append(f.name)
+        self.force_masks = []
+        for f in self.cfg.wall_forces:
+            lo = np.array(f.lower[: self.dim])
+            hi = np.array(f.upper[: self.dim])
+            inside = np.all((particles.position >= lo) & (particles.position <= hi), axis=1)
+            self.force_masks.append(inside & (particles.kind == WALL))
+        self.path = None if directory is None else Path(directory) / "instruments.csv"
+        self._handle = None
+        self._writer = None
+        self.last: dict[str, float] = {}
+
+    def open(self, sim) -> None:
+        if self.path is not None:
+            self._handle = open(self.path, "w", newline="")
+            self._writer = csv.writer(self._handle)
+            self._writer.writerow(self.columns)
+
+    def close(self, sim) -> None:
+        if self._handle is not None:
+            self._handle.close()
+            self._handle = None
+
+    def record(self, sim) -> dict[str, float]:
+        p = sim.particles
+        nl = sim.stepper.neighbors.update(p.position)
+        fluid_neighbour_count(p.position, p.kind, nl.indptr, nl.indices, 2.1 * self.l0,
+                              self.counts)
+        fluid = p.kind == FLUID
+        connected = fluid & (self.counts >= self.cfg.min_neighbours)
+        rho, g = self.case.physics.density, self.case.physics.gravity
+        mass = rho * self.l0 ** self.dim
+        row = {"time": sim.time, "step": sim.step_index,
+               "front_x_clean": float(p.position[connected, 0].max()) if connected.any()
+               else float("nan"),
+               "n_fluid": int(fluid.sum()), "volume": float(fluid.sum() * self.l0 ** self.dim),
+               "kinetic_energy": float(0.5 * mass * (p.velocity[fluid] ** 2).sum()),
+               "potential_energy": float(mass * g * p.position[fluid, -1].sum())}
+        for probe in self.cfg.pressure_probes:
+            point = np.array(probe.position[: self.dim], dtype=float)
+            fv, wv = probe_values(p.position, p.kind, p.pressure, point,
+                                  probe.radius * self.l0, self.l0)
+            row[f"{probe.name}_fluid"] = fv
+            row[f"{probe.name}_wall"] = wv
+        for gauge in self.cfg.height_gauges:
+            top = column_height(p.position, p.kind, self.counts, gauge.x, 0.5 * self.l0,
+                                self.cfg.min_neighbours)
+            row[gauge.name] = top + 0.5 * self.l0 if np.isfinite(top) else 0.0
+        for spec, mask in zip(self.cfg.wall_forces, self.force_masks):
+            row[spec.name] = float(self.l0 ** (self.dim - 1) * p.pressure[mask].sum())
+        self.last = row
+        if self._writer is not None:
+            self._writer.writerow([f"{row[c]:.10g}" if isinstance(row[c], float) else row[c]
+                                   for c in self.columns])
+        return row

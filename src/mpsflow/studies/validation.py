@@ -1,0 +1,292 @@
+"""Validation against experiments: ``mpsflow validate --resolution coarse|medium|fine``.
+
+Cases (each at every level up to the one asked for, so that errors can be compared across
+resolutions):
+
+* ``dam-break``: the paper's column (a = 0.25 m), front against every Martin & Moyce set;
+* ``koshizuka-oka``: the Koshizuka & Oka (1996) column (a = 0.146 m), same comparison;
+* ``marin``: the MARIN dam break, pressure P1 on the downstream wall as p/(rho g H) against
+  T = t sqrt(g/H), with an optional measured series (``--reference``);
+* ``hydrostatic``: the tank at rest, L2 error of the time-averaged pressure over t >= 0.5 s.
+
+Fronts use the instrument ``front_x_clean`` (isolated droplets ignored). The residual column
+height is the height gauge at the first fluid column, plotted as H/(2a) against
+t sqrt(g/a); no machine-readable Martin & Moyce series exists for it (mps-notes 2.1), so it is
+shown, not scored.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..config import load_case
+from ..experiments import martin_moyce_series
+from .compare import hydrostatic_metrics
+from .negative_pressure import _md_table
+from .sweep import SweepCase, run_sweep
+
+LEVELS = {"coarse": 1, "medium": 2, "fine": 4}
+FRONT_TIMES = (1.0, 1.5, 2.0, 2.5)
+FRONT_TOLERANCE = 0.35
+HYDRO_TOLERANCE = 0.05
+P1_TOLERANCE = 0.25
+HYDROSTATIC_PRESET = "truncation-aware"  # RMS of p/(rho g H) against a reference series, when one is given
+
+# (built-in case, l0 at the coarse level, dt at the coarse level, end time)
+CASES = {
+    "dam-break": (0.025, 0.001, 0.3),
+    "koshizuka-oka": (0.0146, 0.0005, 0.25),
+    "marin": (0.04, 0.001, 2.0),
+    "hydrostatic": (0.025, 0.001, 1.0),
+}
+
+
+def level_names(resolution: str) -> list[str]:
+    order = list(LEVELS)
+    return order[: order.index(resolution) + 1]
+
+
+def plan_validation(out: Path, resolution: str) -> list[SweepCase]:
+    out = Path(out)
+    cases = []
+    for level in level_names(resolution):
+        f = LEVELS[level]
+        for name, (l0, dt, end) in CASES.items():
+            spacing, step = l0 / f, dt / f
+            overrides = {"particles.spacing": spacing, "time.dt": step, "time.end_time": end,
+                         "output.vtu": False, "output.figures": False}
+            if name == "hydrostatic":
+                overrides["output.interval"] = 0.01
+                # The tank at rest runs with the remedy recommended in docs/remedies.md: the
+                # textbook scheme of the built-in case does not converge with l0 here.
+                overrides["scheme"] = {"preset": HYDROSTATIC_PRESET}
+                overrides["radii"] = {}
+            else:
+                overrides["output.interval"] = 0.02
+                overrides["instruments.height_gauges"] = [{"name": "residual", "x": spacing}]
+            if name == "marin":
+                base = load_case("marin")
+                nx = int(np.floor(base.geometry.tank_width / spacing + 1e-6))
+                face = (nx + 0.5) * spacing  # fluid-side face of the downstream wall
+                overrides["instruments.pressure_probes"] = [
+                    {"name": "P1", "position": [face, 0.16], "radius": 2.1}]
+            case = load_case(name, overrides)
+            cases.append(SweepCase(name=f"{level}/{name}", point={"level": level, "case": name},
+                                   case=case, directory=out / level / name))
+    return cases
+
+
+def _read_csv(path: Path) -> dict[str, np.ndarray]:
+    data = np.genfromtxt(path, delimiter=",", names=True)
+    return {n: np.atleast_1d(data[n]) for n in data.dtype.names}
+
+
+def front_errors(directory: Path) -> dict[str, float]:
+    case = load_case(directory / "case.toml")
+    a, g = case.geometry.column_width, case.physics.gravity
+    inst = _read_csv(directory / "instruments.csv")
+    T = inst["time"] * np.sqrt(2 * g / a)
+    Z = inst["front_x_clean"] / a
+    return {s.key: max(abs(float(np.interp(t, T, Z)) - float(s.at(t))) for t in FRONT_TIMES)
+            for s in martin_moyce_series()}
+
+
+def p1_history(directory: Path) -> tuple[np.ndarray, np.ndarray]:
+    case = load_case(directory / "case.toml")
+    H, g, rho = case.geometry.column_height, case.physics.gravity, case.physics.density
+    inst = _read_csv(directory / "instruments.csv")
+    return inst["time"] * np.sqrt(g / H), np.nan_to_num(inst["P1_fluid"]) / (rho * g * H)
+
+
+def read_reference(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """A measured series: CSV with columns time, value (T = t sqrt(g/H), p/(rho g H))."""
+    from ..errors import CaseError
+
+    try:
+        rows = [r for r in csv.reader(open(path, newline="")) if r and not r[0].startswith("#")]
+        header = [h.strip().lower() for h in rows[0]]
+        it, iv = header.index("time"), header.index("value")
+        data = np.array([[float(r[it]), float(r[iv])] for r in rows[1:]])
+    except (OSError, ValueError, IndexError) as err:
+        raise CaseError(f"{path}: cannot read reference CSV with columns time, value ({err})") \
+            from None
+    if data.shape[0] < 2:
+        raise CaseError(f"{path}: reference needs at least two rows")
+    return data[:, 0], data[:, 1]
+
+
+def run_validation(out: Path, resolution: str = "coarse", workers: int = 2,
+                   scheduler: str | None = None, reference: Path | None = None,
+                   progress=None) -> dict:
+    out = Path(out)
+    ref = read_reference(reference) if reference is not None else None
+    planned = plan_validation(out, resolution)
+    results = run_sweep(planned, out, workers=workers, scheduler=scheduler, progress=progress)
+    checks: list[dict] = []
+    levels = level_names(resolution)
+    metrics: dict[str, dict] = {lv: {} for lv in levels}
+    for c, r in zip(planned, results):
+        level, name = c.point["level"], c.point["case"]
+        if r.status == "failed":
+            checks.append({"level": level, "case": name, "quantity": "run", "value": "failed",
+                           "tolerance": "completes", "passed": False, "note": r.message})
+            continue
+        if name in ("dam-break", "koshizuka-oka"):
+            errs = front_errors(c.directory)
+            metrics[level][f"{name} front max abs(dZ)"] = max(errs.values())
+            for key, err in errs.items():
+                checks.append({"level": level, "case": name, "quantity": f"front abs(dZ) vs {key}",
+                               "value": err, "tolerance": FRONT_TOLERANCE,
+                               "passed": err <= FRONT_TOLERANCE})
+        elif name == "hydrostatic":
+            hm = hydrostatic_metrics(c.directory)
+            metrics[level]["hydrostatic L2 (time mean)"] = hm["hydro_l2_time_mean"]
+            checks.append({"level": level, "case": name, "quantity": "L2 of time-mean P",
+                           "value": hm["hydro_l2_time_mean"], "tolerance": HYDRO_TOLERANCE,
+                           "passed": hm["hydro_l2_time_mean"] <= HYDRO_TOLERANCE})
+        elif name == "marin":
+            T, p = p1_history(c.directory)
+            with open(c.directory / "p1_normalised.csv", "w", newline="") as handle:
+                w = csv.writer(handle)
+                w.writerow(["T", "p_over_rho_g_H"])
+                w.writerows(zip(T.round(6), p.round(6)))
+            metrics[level]["marin P1 peak p/(rho g H)"] = float(p.max())
+            if ref is not None:
+                inside = (ref[0] >= T.min()) & (ref[0] <= T.max())
+                rms = float(np.sqrt(np.mean((np.interp(ref[0][inside], T, p)
+                                             - ref[1][inside]) ** 2)))
+                metrics[level]["marin P1 RMS error"] = rms
+                checks.append({"level": level, "case": name, "quantity": "P1 RMS vs reference",
+                               "value": rms, "tolerance": P1_TOLERANCE,
+                               "passed": rms <= P1_TOLERANCE})
+    summary = {"resolution": resolution, "checks": checks, "metrics": metrics,
+               "passed": all(ch["passed"] for ch in checks)}
+    (out / "validation.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
+    figures = plot_validation(out, planned, results, ref)
+    write_validation_report(out, summary, figures)
+    return summary
+
+
+def plot_validation(out: Path, planned, results, ref) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figs = out / "figures"
+    figs.mkdir(exist_ok=True)
+    ok = [(c, r) for c, r in zip(planned, results) if r.status != "failed"]
+    written = []
+    for name in ("dam-break", "koshizuka-oka"):
+        fig, ax = plt.subplots(figsize=(6, 4.5), dpi=110)
+        for series, marker in zip(martin_moyce_series(), "osd^"):
+            ax.plot(series.T, series.Z, marker, mfc="none", ls="none", ms=5, label=series.label)
+        for c, _ in ok:
+            if c.point["case"] != name:
+                continue
+            inst = _read_csv(c.directory / "instruments.csv")
+            a, g = c.case.geometry.column_width, c.case.physics.gravity
+            ax.plot(inst["time"] * np.sqrt(2 * g / a), inst["front_x_clean"] / a,
+                    label=f"mpsflow {c.point['level']} (l0 = {c.case.particles.spacing:g} m)")
+        ax.set_xlim(0, 3.2)
+        ax.set_ylim(1, 4.2)
+        ax.set_xlabel(r"$T = t\sqrt{2g/a}$")
+        ax.set_ylabel(r"$Z = x_{front}/a$")
+        ax.set_title(name)
+        ax.legend(fontsize=6)
+        ax.grid(alpha=0.3)
+        path = figs / f"front_{name}.png"
+        fig.savefig(path, bbox_inches="tight")
+        plt.close(fig)
+        written.append(path)
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=110)
+    for c, _ in ok:
+        if c.point["case"] not in ("dam-break", "koshizuka-oka"):
+            continue
+        inst = _read_csv(c.directory / "instruments.csv")
+        a, g = c.case.geometry.column_width, c.case.physics.gravity
+        ax.plot(inst["time"] * np.sqrt(g / a), inst["residual"] / (2 * a),
+                label=f"{c.point['case']} {c.point['level']}")
+    ax.set_xlabel(r"$t\sqrt{g/a}$")
+    ax.set_ylabel(r"residual column height $H/(2a)$")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    path = figs / "residual_height.png"
+    fig.savefig(path, bbox_inches="tight")
+    plt.close(fig)
+    written.append(path)
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
+    for c, _ in ok:
+        if c.point["case"] != "marin":
+            continue
+        T, p = p1_history(c.directory)
+        label = f"mpsflow {c.point['level']} (l0 = {c.case.particles.spacing:g} m)"
+        line, = ax.plot(T, p, lw=0.6, alpha=0.35)
+        # Running mean over Delta T = 0.1: the standard MPS pressure is spiky at impact.
+        width = max(1, int(round(0.1 / (T[1] - T[0])))) if T.size > 1 else 1
+        smooth = np.convolve(p, np.ones(width) / width, mode="same")
+        ax.plot(T, smooth, lw=1.8, color=line.get_color(), label=f"{label}, mean over dT = 0.1")
+    if ref is not None:
+        ax.plot(ref[0], ref[1], "k.", ms=3, label="reference")
+    ax.set_xlabel(r"$T = t\sqrt{g/H}$")
+    ax.set_ylabel(r"$p_{P1}/(\rho g H)$")
+    ax.set_title("MARIN dam break, sensor P1 (0.16 m above the bottom)")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    path = figs / "marin_p1.png"
+    fig.savefig(path, bbox_inches="tight")
+    plt.close(fig)
+    written.append(path)
+    return written
+
+
+def _fmt(v) -> str:
+    return f"{v:.4f}" if isinstance(v, float) else str(v)
+
+
+def write_validation_report(out: Path, summary: dict, figures: list[Path]) -> Path:
+    rows = [[ch["level"], ch["case"], ch["quantity"], _fmt(ch["value"]), _fmt(ch["tolerance"]),
+             "pass" if ch["passed"] else "**FAIL**"] for ch in summary["checks"]]
+    errors = _md_table(["level", "case", "quantity", "value", "tolerance", "result"], rows)
+    levels = list(summary["metrics"])
+    names = sorted({k for m in summary["metrics"].values() for k in m})
+    conv_rows = []
+    for name in names:
+        values = [summary["metrics"][lv].get(name) for lv in levels]
+        shrinks = ""
+        known = [v for v in values if v is not None]
+        if len(known) >= 2 and ("error" in name or "dZ" in name or "L2" in name):
+            shrinks = "yes" if known[-1] < known[0] else "no"
+        conv_rows.append([name, *[_fmt(v) if v is not None else "–" for v in values], shrinks])
+    convergence = _md_table(["quantity", *levels, "error shrinks with l0"], conv_rows)
+    pictures = "\n\n".join(f"![{p.stem}](figures/{p.name})" for p in figures)
+    verdict = "all tolerances met" if summary["passed"] else "**a tolerance was missed**"
+    text = f"""# Validation report ({summary['resolution']})
+
+Generated by `mpsflow validate --resolution {summary['resolution']}` from the files of this run
+(`validation.json`, each case's `instruments.csv`). Result: {verdict}.
+
+Cases, metrics and tolerances are defined in `mpsflow/studies/validation.py`: the front is
+`front_x_clean` (fluid particles with at least 3 fluid neighbours), compared with every Martin &
+Moyce (1952) set at T = 1.0, 1.5, 2.0, 2.5 (tolerance abs(dZ) <= {FRONT_TOLERANCE}); the hydrostatic
+error is the L2 error of the time-averaged pressure over t >= 0.5 s, with the
+`{HYDROSTATIC_PRESET}` preset (tolerance {HYDRO_TOLERANCE:.0%}); MARIN P1 is written to `p1_normalised.csv` and scored only against a
+`--reference` series (RMS tolerance {P1_TOLERANCE} in p/(rho g H)).
+
+## Errors and tolerances
+
+{errors}
+## Convergence over the resolutions
+
+{convergence}
+## Figures
+
+{pictures}
+"""
+    path = Path(out) / "validation.md"
+    path.write_text(text)
+    return path

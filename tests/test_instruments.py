@@ -1,0 +1,93 @@
+"""Instruments: probes, gauges, clean front, energies and wall forces on known particle sets."""
+
+import numpy as np
+import pytest
+
+from mpsflow import Simulation, load_case
+from mpsflow.instruments import probe_values
+from mpsflow.particles import FLUID, WALL
+
+L0 = 0.025
+
+
+def test_probe_is_the_kernel_weighted_mean_and_the_nearby_wall_mean():
+    pos = np.array([[0.0, 0.0], [0.01, 0.0], [0.0, 0.02], [0.5, 0.5], [0.0, -0.01],
+                    [0.0, -0.03]])
+    kind = np.array([FLUID, FLUID, FLUID, FLUID, WALL, WALL], dtype=np.int8)
+    pressure = np.array([0.0, 100.0, 300.0, 1e6, 40.0, 80.0])
+    point = np.array([0.0, 0.005])
+    re = 0.05
+    fluid_value, wall_value = probe_values(pos, kind, pressure, point, re, 0.025)
+    r = np.linalg.norm(pos[:3] - point, axis=1)
+    w = re / r - 1.0
+    assert fluid_value == pytest.approx((w * pressure[:3]).sum() / w.sum(), rel=1e-12)
+    assert wall_value == pytest.approx(40.0)  # only the wall particle within one l0
+    empty = probe_values(pos, kind, pressure, np.array([9.0, 9.0]), re, 0.025)
+    assert np.isnan(empty[0]) and np.isnan(empty[1])
+
+
+@pytest.fixture()
+def resting_column():
+    case = load_case("dam-break", {"time.end_time": 0.001, "output.figures": False,
+                                   "instruments.height_gauges": [{"name": "H0", "x": L0}],
+                                   "instruments.wall_forces": [
+                                       {"name": "bottom", "lower": [-0.001, -0.001],
+                                        "upper": [0.3 + L0 / 2, 0.001]}]})
+    return case, Simulation(case)
+
+
+def test_clean_front_ignores_an_isolated_droplet(resting_column):
+    case, sim = resting_column
+    p = sim.particles
+    fluid = np.flatnonzero(p.kind == FLUID)
+    corner = fluid[np.argmax(p.position[fluid, 0] + p.position[fluid, 1])]
+    p.position[corner] = [0.9, 0.3]  # a droplet far from the column
+    sim.run()
+    first = sim.readings[0]
+    assert sim.rows[0][3] == pytest.approx(0.9)  # diagnostics: largest fluid x
+    assert first["front_x_clean"] == pytest.approx(0.25)
+
+
+def test_gauge_volume_and_energies_of_the_initial_column(resting_column):
+    case, sim = resting_column
+    sim.run()
+    first = sim.readings[0]
+    assert first["H0"] == pytest.approx(0.5 + L0 / 2)
+    assert first["n_fluid"] == 200 and first["volume"] == pytest.approx(200 * L0 ** 2)
+    assert first["kinetic_energy"] == 0.0
+    ys = np.arange(1, 21) * L0
+    assert first["potential_energy"] == pytest.approx(1000 * 9.8 * L0 ** 2 * 10 * ys.sum())
+    # After one step every particle moves at about g dt: 1/2 m N (g dt)^2.
+    free_fall = 0.5 * 1000 * L0 ** 2 * 200 * (9.8 * 0.001) ** 2
+    assert sim.readings[-1]["kinetic_energy"] == pytest.approx(free_fall, rel=0.5)
+
+
+def test_wall_force_sums_the_pressure_of_the_wall_particles_in_the_box(resting_column):
+    case, sim = resting_column
+    p = sim.particles
+    x = p.position[:, 0]
+    in_box = (p.kind == WALL) & (p.position[:, 1] == 0.0) & (x >= 0.0) & (x <= 0.3 + L0 / 2)
+    p.pressure[:] = 0.0
+    p.pressure[in_box] = 1000.0
+    reading = sim.instruments.record(sim)
+    assert in_box.sum() == 13  # x = 0, 0.025, ..., 0.3
+    assert reading["bottom"] == pytest.approx(13 * 1000.0 * L0)
+
+
+def test_instruments_csv_is_written(tmp_path):
+    case = load_case("dam-break", {"time.end_time": 0.005, "output.figures": False,
+                                   "instruments.pressure_probes": [
+                                       {"name": "B", "position": [0.0125, 0.05]}]})
+    Simulation(case, output_dir=tmp_path / "run").run()
+    lines = (tmp_path / "run" / "instruments.csv").read_text().splitlines()
+    assert lines[0].split(",")[:3] == ["time", "step", "front_x_clean"]
+    assert "B_fluid" in lines[0] and "B_wall" in lines[0]
+    assert len(lines) == 1 + 6
+
+
+def test_duplicate_instrument_names_rejected():
+    from mpsflow.errors import CaseError
+
+    with pytest.raises(CaseError, match="share a name"):
+        load_case("dam-break", {"instruments.height_gauges": [{"name": "A", "x": 0.1},
+                                                              {"name": "A", "x": 0.2}]})

@@ -1,0 +1,61 @@
+"""`mpsflow validate --resolution coarse`: the level CI runs, with its tolerances."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mpsflow.errors import CaseError
+from mpsflow.studies.validation import read_reference, run_validation
+
+
+@pytest.fixture(scope="module")
+def coarse(tmp_path_factory):
+    out = tmp_path_factory.mktemp("validation")
+    # A synthetic "measured" P1 series: a flat 0.5 rho g H plateau over 2 <= T <= 6.
+    ref = out / "p1_reference.csv"
+    T = np.linspace(2.0, 6.0, 21)
+    ref.write_text("time,value\n" + "\n".join(f"{t},{0.5}" for t in T) + "\n")
+    summary = run_validation(out / "run", "coarse", workers=2, reference=ref)
+    return out / "run", summary
+
+
+def test_coarse_validation_meets_front_and_hydrostatic_tolerances(coarse):
+    _, summary = coarse
+    scored = [c for c in summary["checks"] if c["quantity"] != "P1 RMS vs reference"]
+    assert len(scored) == 9  # 4 M&M sets x 2 dam breaks + the hydrostatic tank
+    assert all(c["passed"] for c in scored), [c for c in scored if not c["passed"]]
+
+
+def test_p1_history_written_plotted_and_scored_against_the_reference(coarse):
+    out, summary = coarse
+    data = np.genfromtxt(out / "coarse" / "marin" / "p1_normalised.csv", delimiter=",",
+                         names=True)
+    T, p = data["T"], data["p_over_rho_g_H"]
+    assert T.max() == pytest.approx(2.0 * np.sqrt(9.81 / 0.6), rel=1e-3)
+    # Before the surge reaches the wall (T < 2) the sensor reads nothing; then it is loaded.
+    assert np.all(p[T < 1.5] == 0.0)
+    assert p[T > 2.5].max() > 0.3
+    rms = [c for c in summary["checks"] if c["quantity"] == "P1 RMS vs reference"][0]
+    inside = (np.linspace(2.0, 6.0, 21) <= T.max())
+    expected = np.sqrt(np.mean((np.interp(np.linspace(2.0, 6.0, 21)[inside], T, p) - 0.5) ** 2))
+    assert rms["value"] == pytest.approx(expected, rel=1e-4)  # the CSV keeps 6 decimals
+    for name in ("validation.md", "validation.json", "figures/marin_p1.png",
+                 "figures/front_dam-break.png", "figures/front_koshizuka-oka.png",
+                 "figures/residual_height.png"):
+        assert (out / name).is_file(), name
+    assert json.loads((out / "validation.json").read_text())["resolution"] == "coarse"
+
+
+def test_bad_reference_file(tmp_path):
+    bad = tmp_path / "ref.csv"
+    bad.write_text("t,p\n1,2\n")
+    with pytest.raises(CaseError, match="time, value"):
+        read_reference(bad)
+    result = subprocess.run([sys.executable, "-m", "mpsflow.cli", "validate", "--reference",
+                             str(bad), "--out", str(tmp_path / "v")], capture_output=True,
+                            text=True)
+    assert result.returncode == 2 and "time, value" in result.stderr
+    assert not (tmp_path / "v").exists()
