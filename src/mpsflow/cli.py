@@ -12,7 +12,7 @@ from typing import List, Optional
 
 import typer
 
-from .errors import CaseError, MPSFlowError, SimulationError
+from .errors import CaseError, MPSFlowError, RunInterrupted, SimulationError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="MPS (Moving Particle Semi-implicit) free-surface flow simulations.")
@@ -40,12 +40,16 @@ def _overrides(assignments: list[str]) -> dict:
 
 @app.command()
 def run(
-    case: str = typer.Argument(..., help="built-in case name (see `mpsflow cases`), a case "
-                               "TOML file, or a run directory holding case.toml"),
+    case: Optional[str] = typer.Argument(None, help="built-in case name (see `mpsflow cases`), "
+                                         "a case TOML file, or a run directory holding "
+                                         "case.toml"),
     set_: Optional[List[str]] = typer.Option(None, "--set", "-s", metavar="KEY=VALUE",
                                              help="override a case value, e.g. time.dt=0.0005"),
     out: Optional[Path] = typer.Option(None, "--out", "-o",
                                        help="output directory [default: runs/<case name>]"),
+    resume: Optional[Path] = typer.Option(None, "--resume", metavar="DIR",
+                                          help="continue the stopped run in DIR from its "
+                                          "checkpoint (only time.end_time may be changed)"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar or summary"),
     force: bool = typer.Option(False, "--force", "-f",
                                help="overwrite a non-empty output directory"),
@@ -55,21 +59,44 @@ def run(
     from .simulation import Simulation
 
     try:
-        cfg = load_case(case, _overrides(set_ or []))
-        target = out if out is not None else Path("runs") / cfg.name
-        sim = Simulation(cfg, output_dir=target, progress=not quiet, force=force)
+        overrides = _overrides(set_ or [])
+        if resume is not None:
+            if case is not None or out is not None:
+                raise CaseError("--resume DIR takes no CASE and no --out")
+            extra = sorted(set(overrides) - {"time.end_time"})
+            if extra:
+                raise CaseError(f"--resume: only time.end_time can change, not {extra[0]}")
+            if not (resume / "case.toml").is_file():
+                raise CaseError(f"{resume}: not a run directory (no case.toml)")
+            cfg = load_case(resume / "case.toml", overrides)
+            target = resume
+            sim = Simulation(cfg, output_dir=target, progress=not quiet, resume=True)
+        else:
+            if case is None:
+                raise CaseError("missing CASE (a built-in case, a case file or a run directory)")
+            cfg = load_case(case, overrides)
+            target = out if out is not None else Path("runs") / cfg.name
+            sim = Simulation(cfg, output_dir=target, progress=not quiet, force=force)
     except CaseError as err:
         _fail(str(err), EXIT_BAD_INPUT)
     try:
         summary = sim.run()
+    except CaseError as err:
+        _fail(str(err), EXIT_BAD_INPUT)
+    except RunInterrupted as err:
+        _fail(f"interrupted: {err}", EXIT_INTERRUPTED)
     except KeyboardInterrupt:
         _fail(f"interrupted at step {sim.step_index}; outputs so far are in {target}",
               EXIT_INTERRUPTED)
     except SimulationError as err:
-        _fail(f"simulation failed: {err}; outputs up to step {sim.step_index} are in {target}",
-              EXIT_SIMULATION_FAILED)
+        _fail(f"simulation failed: {err}; the last good state (step {sim.step_index}) is in "
+              f"{target}/checkpoint.h5", EXIT_SIMULATION_FAILED)
     except OSError as err:
-        _fail(f"cannot write output in {target}: {err.strerror or err}", EXIT_SIMULATION_FAILED)
+        import errno
+
+        reason = "disk full" if err.errno == errno.ENOSPC else (err.strerror or str(err))
+        _fail(f"cannot write output in {target}: {reason} ({getattr(err, 'filename', '')})",
+              EXIT_SIMULATION_FAILED)
     if not quiet:
         typer.echo(
             f"{summary['steps']} steps, {summary['n_fluid']} fluid / {summary['n_wall']} wall / "
@@ -77,6 +104,9 @@ def run(
             f"({summary['particle_steps_per_s']:.3g} particle-steps/s); "
             f"raw P < 0 share: mean {100 * summary['neg_frac_mean']:.1f} %, "
             f"final {100 * summary['neg_frac_final']:.1f} %")
+        if summary["fluid_outside_domain_max"]:
+            typer.echo(f"warning: up to {summary['fluid_outside_domain_max']} fluid particles "
+                       "left the domain (see n_outside in diagnostics.csv)")
         typer.echo(f"outputs in {target}")
 
 

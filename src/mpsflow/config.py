@@ -96,6 +96,8 @@ class Radii(_Section):
 class TimeSettings(_Section):
     dt: PositiveFloat = 0.001
     end_time: PositiveFloat = 1.0
+    courant_limit: PositiveFloat = Field(
+        0.5, description="stop the run when max|u| dt / l0 exceeds this")
 
 
 # Names of the strategies in mpsflow.pressure (a test keeps the two lists equal).
@@ -144,6 +146,10 @@ class OutputSettings(_Section):
     hdf5: bool = True
     figures: bool = True
     figure_times: list[NonNegativeFloat] = Field(default_factory=lambda: [0.02, 0.4, 0.8])
+    checkpoint_every: Annotated[int, Field(ge=0)] = Field(
+        1000, description="steps between checkpoints (0: only at the end and on a stop)")
+    checkpoint_minutes: NonNegativeFloat = Field(
+        10.0, description="wall-clock minutes between checkpoints (0: off)")
 
 
 Point = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]],
@@ -276,7 +282,7 @@ class CaseConfig(_Section):
         if not isinstance(scheme, dict):
             return data  # let field validation report the wrong type
         preset = scheme.get("preset", "standard")
-        if preset not in PRESETS:
+        if not isinstance(preset, str) or preset not in PRESETS:
             return data  # the Literal check names the allowed presets
         merged_scheme = dict(PRESETS[preset]["scheme"])
         merged_scheme.update(scheme)

@@ -13,7 +13,8 @@ from .operators import FLUID
 
 # Column order of diagnostics.csv; the first ten are the documented core columns.
 COLUMNS = ("time", "step", "n_fluid", "front_x", "p_min", "p_max", "neg_frac", "ppe_iterations",
-           "ppe_residual", "courant", "neg_frac_inner", "n_surface", "n_unconnected", "collisions")
+           "ppe_residual", "courant", "neg_frac_inner", "n_surface", "n_unconnected", "collisions",
+           "n_outside")
 
 
 @nb.njit(cache=True)
@@ -59,4 +60,4 @@ def diagnostics_row(particles, stats, dt: float, spacing: float) -> tuple:
     frac_inner = neg_inner / inner if inner else 0.0
     return (stats.time, stats.step, count, front, pmin, pmax, frac, stats.ppe_iterations,
             stats.ppe_residual, umax * dt / spacing, frac_inner, stats.n_surface,
-            stats.unconnected, stats.collisions)
+            stats.unconnected, stats.collisions, stats.outside)

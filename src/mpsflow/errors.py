@@ -20,3 +20,7 @@ class SimulationError(MPSFlowError):
 
 class PressureSolveError(SimulationError):
     """The pressure Poisson equation did not converge."""
+
+
+class RunInterrupted(MPSFlowError):
+    """SIGINT or SIGTERM: the current step finished, outputs were flushed and checkpointed."""

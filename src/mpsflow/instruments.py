@@ -103,11 +103,23 @@ class Instruments:
         self._writer = None
         self.last: dict[str, float] = {}
 
-    def open(self, sim) -> None:
-        if self.path is not None:
-            self._handle = open(self.path, "w", newline="")
+    def open(self, sim, resume_step: int | None = None) -> None:
+        if self.path is None:
+            return
+        if resume_step is not None:
+            from .checkpoint import truncate_csv
+
+            truncate_csv(self.path, resume_step)
+            self._handle = open(self.path, "a", newline="")
             self._writer = csv.writer(self._handle)
-            self._writer.writerow(self.columns)
+            return
+        self._handle = open(self.path, "w", newline="")
+        self._writer = csv.writer(self._handle)
+        self._writer.writerow(self.columns)
+
+    def flush(self) -> None:
+        if self._handle is not None:
+            self._handle.flush()
 
     def close(self, sim) -> None:
         if self._handle is not None:

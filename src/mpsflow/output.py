@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
@@ -37,8 +38,13 @@ class VTUWriter:
         self.directory = Path(directory)
         self.entries: list[tuple[float, str]] = []
 
-    def open(self, sim) -> None:
+    def open(self, sim, resume_step: int | None = None) -> None:
         (self.directory / "frames").mkdir(parents=True, exist_ok=True)
+        if resume_step is not None:
+            from .checkpoint import vtu_frames
+
+            self.entries = vtu_frames(self.directory, resume_step, sim.case.time.dt)
+            self._write_pvd()
 
     def frame(self, sim) -> None:
         f = frame_fields(sim.particles)
@@ -76,50 +82,83 @@ class VTUWriter:
 
 
 class HDF5Writer:
-    """All frames in ``frames.h5``: datasets of shape (n_frames, N, ...) plus time and step."""
+    """All frames through one HDF5 file, ``frames.h5``, that survives a kill at any moment.
+
+    Each frame is its own file ``frames/frame_NNNNNNN.h5``, written to a temporary name and
+    renamed when complete. ``frames.h5`` holds the static fields (``kind``, attributes), the
+    ``time`` and ``step`` of every finished frame, and virtual datasets of shape
+    (n_frames, N, ...) that map the frame files; it is rebuilt under a temporary name and
+    renamed after every frame. A reader therefore always finds either the old or the new
+    complete file, never a torn one.
+    """
+
+    FIELDS = (("position", "f8"), ("velocity", "f8"), ("pressure_raw", "f8"), ("pressure", "f8"),
+              ("number_density", "f8"), ("surface", "i1"))
 
     def __init__(self, directory: Path):
-        self.path = Path(directory) / "frames.h5"
-        self.file: h5py.File | None = None
+        self.directory = Path(directory)
+        self.path = self.directory / "frames.h5"
+        self.frames: list[tuple[float, int, str]] = []
+        self._static: dict | None = None
 
-    def open(self, sim) -> None:
+    def open(self, sim, resume_step: int | None = None) -> None:
+        (self.directory / "frames").mkdir(parents=True, exist_ok=True)
         p = sim.particles
-        n, d = p.position.shape
-        self.file = h5py.File(self.path, "w")
-        f = self.file
-        f.attrs["case"] = sim.case.to_toml()
-        f.attrs["dim"] = d
-        f.attrs["spacing"] = sim.case.particles.spacing
-        f.create_dataset("kind", data=frame_fields(p)["kind"])
-        f.create_dataset("time", shape=(0,), maxshape=(None,), dtype="f8")
-        f.create_dataset("step", shape=(0,), maxshape=(None,), dtype="i8")
-        chunk = min(n, 65536)
-        for name, shape, dtype in (("position", (n, d), "f8"), ("velocity", (n, d), "f8"),
-                                   ("pressure_raw", (n,), "f8"), ("pressure", (n,), "f8"),
-                                   ("number_density", (n,), "f8"), ("surface", (n,), "i1")):
-            f.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype=dtype,
-                             chunks=(1, chunk, *shape[1:]), compression="gzip",
-                             compression_opts=1)
+        self._static = {"case": sim.case.to_toml(), "dim": p.position.shape[1],
+                        "spacing": sim.case.particles.spacing,
+                        "kind": frame_fields(p)["kind"], "n": p.n}
+        if resume_step is not None:
+            import re
+
+            for path in sorted((self.directory / "frames").glob("frame_*.h5")):
+                match = re.fullmatch(r"frame_(\d+)\.h5", path.name)
+                if not match:
+                    continue
+                step = int(match.group(1))
+                if step > resume_step:
+                    path.unlink()
+                    continue
+                with h5py.File(path, "r") as f:
+                    self.frames.append((float(f.attrs["time"]), step, f"frames/{path.name}"))
+            self._write_master()
 
     def frame(self, sim) -> None:
-        f = self.file
         fields = frame_fields(sim.particles)
-        k = f["time"].shape[0]
-        f["time"].resize((k + 1,))
-        f["time"][k] = sim.time
-        f["step"].resize((k + 1,))
-        f["step"][k] = sim.step_index
-        for name in ("position", "velocity", "pressure_raw", "pressure", "number_density",
-                     "surface"):
-            ds = f[name]
-            ds.resize((k + 1, *ds.shape[1:]))
-            ds[k] = fields[name]
-        f.flush()
+        name = f"frames/frame_{sim.step_index:07d}.h5"
+        tmp = self.directory / (name + ".tmp")
+        with h5py.File(tmp, "w") as f:
+            f.attrs["time"] = sim.time
+            f.attrs["step"] = sim.step_index
+            for field, dtype in self.FIELDS:
+                f.create_dataset(field, data=fields[field].astype(dtype), compression="gzip",
+                                 compression_opts=1)
+        os.replace(tmp, self.directory / name)
+        self.frames = [fr for fr in self.frames if fr[1] != sim.step_index]
+        self.frames.append((sim.time, sim.step_index, name))
+        self._write_master()
+
+    def _write_master(self) -> None:
+        st = self._static
+        n, d = st["n"], st["dim"]
+        tmp = self.directory / "frames.h5.tmp"
+        with h5py.File(tmp, "w") as f:
+            f.attrs["case"] = st["case"]
+            f.attrs["dim"] = d
+            f.attrs["spacing"] = st["spacing"]
+            f.attrs["layout"] = "virtual datasets over frames/frame_NNNNNNN.h5"
+            f.create_dataset("kind", data=st["kind"])
+            f.create_dataset("time", data=np.array([fr[0] for fr in self.frames], dtype="f8"))
+            f.create_dataset("step", data=np.array([fr[1] for fr in self.frames], dtype="i8"))
+            for field, dtype in self.FIELDS:
+                shape = (n, d) if field in ("position", "velocity") else (n,)
+                layout = h5py.VirtualLayout(shape=(len(self.frames), *shape), dtype=dtype)
+                for k, (_, _, name) in enumerate(self.frames):
+                    layout[k] = h5py.VirtualSource(name, field, shape=shape)
+                f.create_virtual_dataset(field, layout, fillvalue=np.nan if dtype == "f8" else 0)
+        os.replace(tmp, self.path)
 
     def close(self, sim) -> None:
-        if self.file is not None:
-            self.file.close()
-            self.file = None
+        pass
 
 
 class DiagnosticsWriter:
@@ -132,7 +171,14 @@ class DiagnosticsWriter:
         self._writer = None
         self._pending = 0
 
-    def open(self, sim) -> None:
+    def open(self, sim, resume_step: int | None = None) -> None:
+        if resume_step is not None:
+            from .checkpoint import truncate_csv
+
+            truncate_csv(self.path, resume_step)
+            self._handle = open(self.path, "a", newline="")
+            self._writer = csv.writer(self._handle)
+            return
         self._handle = open(self.path, "w", newline="")
         self._writer = csv.writer(self._handle)
         self._writer.writerow(COLUMNS)
@@ -143,6 +189,10 @@ class DiagnosticsWriter:
         if self._pending >= self.flush_every:
             self._handle.flush()
             self._pending = 0
+
+    def flush(self) -> None:
+        if self._handle is not None:
+            self._handle.flush()
 
     def close(self, sim) -> None:
         if self._handle is not None:

@@ -19,7 +19,7 @@ from threadpoolctl import threadpool_limits
 
 from .config import CaseConfig
 from .diagnostics import diagnostics_row
-from .errors import CaseError, MPSFlowError
+from .errors import CaseError, MPSFlowError, RunInterrupted, SimulationError
 from .geometry import build_particles
 from .instruments import Instruments
 from .output import DiagnosticsWriter, HDF5Writer, VTUWriter, write_json
@@ -31,14 +31,21 @@ Callback = Callable[["Simulation", StepStats], None]
 
 def prepare_output_dir(path: Path, force: bool) -> Path:
     """Check that ``path`` can receive a run before anything is written."""
+    import tempfile
+
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise CaseError(f"{path}: output path exists and is not a directory")
     if path.is_dir() and any(path.iterdir()) and not force:
         raise CaseError(f"{path}: output directory is not empty (use --force to overwrite)")
     parent = path if path.exists() else next((p for p in path.parents if p.exists()), Path("."))
-    if not os.access(parent, os.W_OK):
-        raise CaseError(f"{path}: output directory is not writable")
+    if not parent.is_dir():
+        raise CaseError(f"{path}: {parent} is not a directory")
+    try:  # a real write test: permission bits do not stop root, a read-only disk does
+        with tempfile.TemporaryFile(dir=parent):
+            pass
+    except OSError as err:
+        raise CaseError(f"{path}: output directory is not writable ({err.strerror})") from None
     return path
 
 
@@ -66,20 +73,42 @@ def choose_threads(n_particles: int) -> int:
 
 
 class Simulation:
-    """Runs one case; ``output_dir=None`` runs in memory without writing anything."""
+    """Runs one case; ``output_dir=None`` runs in memory without writing anything.
+
+    ``keep_history`` keeps every diagnostics row and instrument reading in memory (``rows``,
+    ``readings``); by default only for in-memory runs, so that a long run with outputs keeps a
+    flat memory footprint (its history is on disk). ``resume=True`` continues the run stored in
+    ``output_dir`` from its checkpoint.
+    """
 
     def __init__(self, case: CaseConfig, output_dir: str | Path | None = None,
-                 progress: bool = False, force: bool = False):
+                 progress: bool = False, force: bool = False, keep_history: bool | None = None,
+                 resume: bool = False):
         self.case = case
         self.particles: Particles = build_particles(case)
         self.stepper = Stepper(case, self.particles)
         self.threads = choose_threads(self.particles.n)
-        self.output_dir = None if output_dir is None else prepare_output_dir(Path(output_dir),
-                                                                              force)
+        self.resume_data = None
+        if resume:
+            if output_dir is None:
+                raise CaseError("resume needs the run directory")
+            from .checkpoint import CHECKPOINT, read_checkpoint, restore
+
+            self.output_dir = Path(output_dir)
+            self.resume_data = read_checkpoint(self.output_dir / CHECKPOINT)
+        else:
+            self.output_dir = (None if output_dir is None
+                               else prepare_output_dir(Path(output_dir), force))
         self.progress = progress
+        self.keep_history = (output_dir is None) if keep_history is None else keep_history
         self.callbacks: list[Callback] = []
         self.rows: list[tuple] = []
+        self.readings: list[dict] = []
         self.summary: dict = {}
+        self._neg_sum = 0.0
+        self._iter_sum = 0.0
+        self._outside_max = 0
+        self._stop_signal: int | None = None
         dt = case.time.dt
         every = max(1, int(round(case.output.interval / dt)))
         n_steps = case.n_steps
@@ -88,16 +117,24 @@ class Simulation:
         frames.add(n_steps)
         self.frame_steps = frames
         self.writers = []
+        self.diagnostics = None
         if self.output_dir is not None:
             if case.output.vtu:
                 self.writers.append(VTUWriter(self.output_dir))
             if case.output.hdf5:
                 self.writers.append(HDF5Writer(self.output_dir))
             self.diagnostics = DiagnosticsWriter(self.output_dir)
-        else:
-            self.diagnostics = None
+            if not resume:
+                check_disk_space(self.output_dir, self.particles.n, len(frames), case)
         self.instruments = Instruments(case, self.particles, self.output_dir)
-        self.readings: list[dict] = []
+        # The domain: the initial box of all particles, open upwards by the tank height.
+        lo = self.particles.position.min(axis=0)
+        hi = self.particles.position.max(axis=0).copy()
+        hi[-1] += case.geometry.tank_height
+        self.domain = (lo - 1e-9, hi + 1e-9)
+        self._backup = None
+        if self.resume_data is not None:
+            restore(self, self.resume_data)
 
     @property
     def time(self) -> float:
@@ -107,40 +144,92 @@ class Simulation:
     def step_index(self) -> int:
         return self.stepper.step_index
 
+    # -------------------------------------------------------------- summary aggregates
+    def aggregates_vector(self) -> list[float]:
+        return [self._neg_sum, self._iter_sum, float(self._outside_max)]
+
+    def set_aggregates(self, values) -> None:
+        self._neg_sum, self._iter_sum, outside = (float(v) for v in values)
+        self._outside_max = int(outside)
+
     def _write_frame(self) -> None:
         for w in self.writers:
             w.frame(self)
 
+    def checkpoint(self) -> Path | None:
+        if self.output_dir is None:
+            return None
+        from .checkpoint import write_checkpoint
+
+        for w in (self.diagnostics, self.instruments):
+            if w is not None:
+                w.flush()
+        return write_checkpoint(self)
+
+    # -------------------------------------------------------------- the loop
     def run(self) -> dict:
         case = self.case
         out = self.output_dir
         n_steps = case.n_steps
-        # One BLAS thread: on a small shared machine threaded BLAS makes the solver's many
-        # small vector operations far slower (see DEVELOPERS.md).
+        resume_step = self.resume_data["step"] if self.resume_data is not None else None
+        if resume_step is not None and resume_step > n_steps:
+            raise CaseError(f"{out}: the checkpoint (step {resume_step}) is past the end "
+                            f"(step {n_steps}); raise time.end_time to continue")
         import numba
 
         numba.set_num_threads(self.threads)
-        with threadpool_limits(limits=1, user_api="blas"), contextlib.ExitStack() as stack:
+        # One BLAS thread: on a small shared machine threaded BLAS makes the solver's many
+        # small vector operations far slower (see DEVELOPERS.md).
+        with threadpool_limits(limits=1, user_api="blas"), contextlib.ExitStack() as stack, \
+                _stop_signals(self):
             if out is not None:
                 out.mkdir(parents=True, exist_ok=True)
-                (out / "case.toml").write_text(case.to_toml())
+                if resume_step is None:
+                    atomic_write_text(out / "case.toml", case.to_toml())
+                else:
+                    atomic_write_text(out / "case.toml", case.to_toml())
                 for w in [*self.writers, self.diagnostics, self.instruments]:
-                    w.open(self)
+                    w.open(self, resume_step) if resume_step is not None else w.open(self)
                     stack.callback(w.close, self)
-                self._write_frame()
-            initial = StepStats(step=0, time=0.0)
-            self._record(initial)
-            bar = stack.enter_context(_progress(n_steps, case.time.dt, self.progress))
+            if resume_step is None:
+                if out is not None:
+                    self._write_frame()
+                self._record(StepStats(step=0, time=0.0))
+            bar = stack.enter_context(_progress(n_steps, case.time.dt, self.progress,
+                                                start=self.step_index))
             start = _time.perf_counter()
-            for _ in range(n_steps):
-                stats = self.stepper.step()
+            last_checkpoint = _time.perf_counter()
+            every = case.output.checkpoint_every
+            minutes = case.output.checkpoint_minutes
+            while self.step_index < n_steps:
+                self._save_backup()
+                try:
+                    stats = self.stepper.step()
+                    self._check_step(stats)
+                except SimulationError:
+                    self._restore_backup()
+                    self.checkpoint()
+                    raise
                 self._record(stats)
-                if self.step_index in self.frame_steps and out is not None:
+                if out is not None and self.step_index in self.frame_steps:
                     self._write_frame()
                 for cb in self.callbacks:
                     cb(self, stats)
                 bar(self.step_index, self.time)
+                now = _time.perf_counter()
+                if out is not None and ((every and self.step_index % every == 0)
+                                        or (minutes and now - last_checkpoint > 60 * minutes)):
+                    self.checkpoint()
+                    last_checkpoint = now
+                if self._stop_signal is not None:
+                    self.checkpoint()
+                    raise RunInterrupted(
+                        f"stopped by signal {self._stop_signal} after step {self.step_index} "
+                        f"(t = {self.time:.6g} s); resume with: mpsflow run --resume {out}"
+                        if out is not None else f"stopped after step {self.step_index}")
             wall = _time.perf_counter() - start
+            if out is not None:
+                self.checkpoint()
         self.summary = self._summary(wall)
         if out is not None:
             write_json(out / "summary.json", self.summary)
@@ -149,18 +238,63 @@ class Simulation:
                 plot_run(out)
         return self.summary
 
+    def _save_backup(self) -> None:
+        """Copy the mutable state into preallocated buffers (the last good state)."""
+        p, st = self.particles, self.stepper
+        if self._backup is None:
+            self._backup = {"position": p.position.copy(), "velocity": p.velocity.copy(),
+                            "pressure": p.pressure.copy(), "pressure_raw": p.pressure_raw.copy(),
+                            "number_density": p.number_density.copy(),
+                            "surface": p.surface.copy()}
+        for name, buf in self._backup.items():
+            np.copyto(buf, getattr(p, name))
+        self._backup_step = (st.step_index, st.time)
+
+    def _restore_backup(self) -> None:
+        p, st = self.particles, self.stepper
+        for name, buf in self._backup.items():
+            np.copyto(getattr(p, name), buf)
+        st.step_index, st.time = self._backup_step
+
+    def _check_step(self, stats: StepStats) -> None:
+        """Stop on a Courant number above the case's limit; count particles out of the domain."""
+        p, case = self.particles, self.case
+        fluid = p.kind == FLUID
+        speed = np.sqrt((p.velocity[fluid] ** 2).sum(axis=1))
+        if speed.size:
+            k = int(np.argmax(speed))
+            courant = float(speed[k]) * case.time.dt / case.particles.spacing
+            if courant > case.time.courant_limit:
+                pid = int(p.ids[np.flatnonzero(fluid)[k]])
+                raise SimulationError(
+                    f"step {stats.step} (t = {stats.time:.6g} s): Courant number {courant:.3g} "
+                    f"above time.courant_limit = {case.time.courant_limit:g} (particle {pid}, "
+                    f"|u| = {speed[k]:.3g} m/s); reduce time.dt")
+        lo, hi = self.domain
+        outside = fluid & np.any((p.position < lo) | (p.position > hi), axis=1)
+        stats.outside = int(outside.sum())
+        self._outside_max = max(self._outside_max, stats.outside)
+
     def _record(self, stats: StepStats) -> None:
-        row = diagnostics_row(self.particles, stats, self.case.time.dt, self.case.particles.spacing)
-        self.rows.append(row)
+        row = diagnostics_row(self.particles, stats, self.case.time.dt,
+                              self.case.particles.spacing)
+        if stats.step > 0:
+            self._neg_sum += row[6]
+            self._iter_sum += row[7]
+        reading = self.instruments.record(self)
+        if self.keep_history:
+            self.rows.append(row)
+            self.readings.append(reading)
+        else:
+            self.rows[:] = [row]
+            self.readings[:] = [reading]
         if self.diagnostics is not None:
             self.diagnostics.row(row)
-        self.readings.append(self.instruments.record(self))
 
     def _summary(self, wall: float) -> dict:
         p, d = self.particles, self.stepper.derived
         steps = self.step_index
-        neg = np.array([r[6] for r in self.rows[1:]]) if len(self.rows) > 1 else np.zeros(1)
-        iters = np.array([r[7] for r in self.rows[1:]]) if len(self.rows) > 1 else np.zeros(1)
+        last = self.rows[-1] if self.rows else None
         return {
             "case": self.case.name,
             "n_fluid": p.count(FLUID),
@@ -171,9 +305,10 @@ class Simulation:
             "wall_time_s": wall,
             "seconds_per_step": wall / steps if steps else 0.0,
             "particle_steps_per_s": p.n * steps / wall if wall > 0 else 0.0,
-            "ppe_iterations_mean": float(iters.mean()),
-            "neg_frac_mean": float(neg.mean()),
-            "neg_frac_final": float(neg[-1]),
+            "ppe_iterations_mean": self._iter_sum / steps if steps else 0.0,
+            "neg_frac_mean": self._neg_sum / steps if steps else 0.0,
+            "neg_frac_final": float(last[6]) if last is not None else 0.0,
+            "fluid_outside_domain_max": self._outside_max,
             "n0_number_density": d.n0_number_density,
             "n0_gradient": d.n0_gradient,
             "n0_laplacian": d.n0_laplacian,
@@ -186,8 +321,49 @@ class Simulation:
         }
 
 
+def atomic_write_text(path: Path, text: str) -> None:
+    tmp = Path(str(path) + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def check_disk_space(directory: Path, n_particles: int, n_frames: int, case: CaseConfig) -> None:
+    """Refuse to start a run whose frames would not fit on the disk."""
+    import shutil
+
+    per_frame = n_particles * (8 * 2 * case.dim + 8 * 3 + 2)
+    estimate = n_frames * per_frame * ((1 if case.output.hdf5 else 0)
+                                       + (1.3 if case.output.vtu else 0)) + 2 * per_frame
+    parent = next((p for p in [directory, *directory.parents] if p.exists()), Path("."))
+    free = shutil.disk_usage(parent).free
+    if estimate > 0.9 * free:
+        raise CaseError(f"{directory}: not enough free disk space for the run's outputs "
+                        f"(about {estimate / 1e6:.0f} MB needed, {free / 1e6:.0f} MB free)")
+
+
 @contextlib.contextmanager
-def _progress(n_steps: int, dt: float, enabled: bool):
+def _stop_signals(sim: "Simulation"):
+    """SIGINT/SIGTERM set a flag: the step in progress finishes, then the run stops cleanly."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        sim._stop_signal = signum
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+@contextlib.contextmanager
+def _progress(n_steps: int, dt: float, enabled: bool, start: int = 0):
     """A rich progress bar showing step, simulated time, s/step and ETA; no-op when disabled."""
     if not enabled:
         yield lambda step, t: None
@@ -200,7 +376,8 @@ def _progress(n_steps: int, dt: float, enabled: bool):
                TextColumn("{task.fields[rate]:.2e} s/step"), TextColumn("ETA"),
                TimeRemainingColumn(), TimeElapsedColumn())
     progress = Progress(*columns, transient=False)
-    task = progress.add_task("run", total=n_steps, t=0.0, rate=0.0)
+    task = progress.add_task("run", total=n_steps, t=start * dt, rate=0.0, completed=start)
+    first = start
     start = _time.perf_counter()
     last = [0.0]
     with progress:
@@ -209,13 +386,14 @@ def _progress(n_steps: int, dt: float, enabled: bool):
             if now - last[0] < 0.1 and step < n_steps:
                 return
             last[0] = now
-            rate = (now - start) / step if step else 0.0
+            rate = (now - start) / (step - first) if step > first else 0.0
             progress.update(task, completed=step, t=t, rate=rate)
 
         yield update
 
 
 def run_case(case: CaseConfig, output_dir: str | Path | None = None, progress: bool = False,
-             force: bool = False) -> dict:
+             force: bool = False, resume: bool = False) -> dict:
     """Run a case and return its summary (the Python counterpart of ``mpsflow run``)."""
-    return Simulation(case, output_dir=output_dir, progress=progress, force=force).run()
+    return Simulation(case, output_dir=output_dir, progress=progress, force=force,
+                      resume=resume).run()

@@ -43,6 +43,7 @@ class StepStats:
     n_surface: int = 0
     unconnected: int = 0
     collisions: int = 0
+    outside: int = 0  # fluid particles outside the domain box
     timings: dict = field(default_factory=dict)
 
 
@@ -81,6 +82,17 @@ class Stepper:
         self.timings = {"neighbors": 0.0, "explicit": 0.0, "ppe_assembly": 0.0,
                         "ppe_solve": 0.0, "gradient": 0.0}
 
+    def _check_finite(self, where: str) -> None:
+        p = self.particles
+        if _all_finite(p.position) and _all_finite(p.velocity):
+            return
+        bad = ~(np.isfinite(p.position).all(axis=1) & np.isfinite(p.velocity).all(axis=1))
+        ids = p.ids[bad]
+        shown = ", ".join(str(i) for i in ids[:10]) + (" ..." if ids.size > 10 else "")
+        raise SimulationError(
+            f"step {self.step_index + 1} (t = {(self.step_index + 1) * self.case.time.dt:.6g} "
+            f"s): non-finite position or velocity {where} for {ids.size} particle(s): {shown}")
+
     def step(self) -> StepStats:
         case, d, p = self.case, self.derived, self.particles
         dt, rho = case.time.dt, case.physics.density
@@ -107,6 +119,7 @@ class Stepper:
                                          d.n0_laplacian, d.lam, case.physics.kinematic_viscosity,
                                          case.physics.gravity, self._acc)
         ops.explicit_move(pos, vel, self._acc, kind, dt)
+        self._check_finite("after the explicit step")
         t2 = clock()
         # 2. collision model, on the moved positions.
         if scheme.collision:
@@ -159,11 +172,9 @@ class Stepper:
         ops.pressure_correction(pos, vel, self._grad, kind, dt, rho)
         t7 = clock()
 
+        self._check_finite("after the pressure correction")
         self.step_index += 1
         self.time = self.step_index * dt
-        if not (_all_finite(pos) and _all_finite(vel)):
-            raise SimulationError(f"step {self.step_index} (t = {self.time:.6g} s): "
-                                  "non-finite particle position or velocity")
         tm = self.timings
         tm["neighbors"] += (t1 - t0) + (t4 - t3)
         tm["explicit"] += (t2 - t1) + (t3 - t2)

@@ -49,8 +49,16 @@ def _cg(a, b, x0, rtol, max_iterations, preconditioner) -> tuple[np.ndarray, int
 def solve_cg_amg(a, b, x0, rtol, max_iterations):
     # A sparse-LU coarse solve: the default dense pseudo-inverse costs O(n^3) on a large coarse
     # level (30 ms at 300 rows).
-    hierarchy = pyamg.smoothed_aggregation_solver(a, symmetry="symmetric", max_coarse=300,
-                                                  coarse_solver="splu")
+    # PyAMG estimates spectral radii from a random start vector (numpy's global generator):
+    # seed it for the setup, and put the caller's state back, so that a solve depends on the
+    # matrix alone and a resumed run repeats an uninterrupted one bit for bit.
+    state = np.random.get_state()
+    np.random.seed(20_140_101)
+    try:
+        hierarchy = pyamg.smoothed_aggregation_solver(a, symmetry="symmetric", max_coarse=300,
+                                                      coarse_solver="splu")
+    finally:
+        np.random.set_state(state)
     return _cg(a, b, x0, rtol, max_iterations, hierarchy.aspreconditioner(cycle="V"))
 
 

@@ -1,0 +1,135 @@
+"""Checkpoints: the complete state of a run in ``checkpoint.h5``, written atomically.
+
+A checkpoint holds every particle field, the stepper's history (n^k, n^(k-1)), the reference
+positions of the Verlet neighbour list and the running aggregates of the summary, so that a
+run resumed from it takes bit for bit the same steps as an uninterrupted run. It is written
+to ``checkpoint.h5.tmp`` and renamed over the old one only when complete.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import re
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from .errors import CaseError
+
+PARTICLE_FIELDS = ("position", "velocity", "kind", "ids", "pressure", "pressure_raw",
+                   "number_density", "surface")
+CHECKPOINT = "checkpoint.h5"
+
+
+def write_checkpoint(sim, path: Path | None = None) -> Path:
+    path = Path(path) if path is not None else sim.output_dir / CHECKPOINT
+    tmp = path.with_name(path.name + ".tmp")
+    st = sim.stepper
+    with h5py.File(tmp, "w") as f:
+        f.attrs["case"] = sim.case.to_toml()
+        f.attrs["step"] = st.step_index
+        f.attrs["time"] = st.time
+        f.attrs["neighbour_builds"] = st.neighbors.builds
+        f.attrs["aggregates"] = np.array(sim.aggregates_vector())
+        for name in PARTICLE_FIELDS:
+            f.create_dataset(f"particles/{name}", data=getattr(sim.particles, name))
+        f.create_dataset("stepper/n_start", data=st.n_start)
+        f.create_dataset("stepper/n_previous",
+                         data=st.n_previous if st.n_previous is not None else np.zeros(0))
+        ref = st.neighbors._reference
+        f.create_dataset("stepper/neighbour_reference",
+                         data=ref if ref is not None else np.zeros((0, 0)))
+        for key, value in st.timings.items():
+            f.attrs[f"timing_{key}"] = value
+        f.flush()
+    os.replace(tmp, path)
+    return path
+
+
+def read_checkpoint(path: Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise CaseError(f"{path.parent}: no checkpoint to resume from ({path.name} missing)")
+    try:
+        with h5py.File(path, "r") as f:
+            data = {"case": str(f.attrs["case"]), "step": int(f.attrs["step"]),
+                    "time": float(f.attrs["time"]),
+                    "neighbour_builds": int(f.attrs["neighbour_builds"]),
+                    "aggregates": np.array(f.attrs["aggregates"]),
+                    "particles": {n: f[f"particles/{n}"][()] for n in PARTICLE_FIELDS},
+                    "n_start": f["stepper/n_start"][()],
+                    "n_previous": f["stepper/n_previous"][()],
+                    "neighbour_reference": f["stepper/neighbour_reference"][()],
+                    "timings": {k[len("timing_"):]: float(v) for k, v in f.attrs.items()
+                                if k.startswith("timing_")}}
+    except (OSError, KeyError) as err:
+        raise CaseError(f"{path}: unreadable checkpoint ({err})") from None
+    return data
+
+
+def restore(sim, data: dict) -> None:
+    """Put a checkpoint's state into a freshly built simulation."""
+    from .neighbors import build_neighbor_list
+
+    p, st = sim.particles, sim.stepper
+    for name in PARTICLE_FIELDS:
+        value = data["particles"][name]
+        if value.shape != getattr(p, name).shape:
+            raise CaseError("checkpoint does not match the case (particle count differs)")
+        setattr(p, name, np.ascontiguousarray(value))
+    st.step_index = data["step"]
+    st.time = data["time"]
+    st.n_start[:] = data["n_start"]
+    st.n_previous = data["n_previous"].copy() if data["n_previous"].size else None
+    ref = data["neighbour_reference"]
+    if ref.size:
+        st.neighbors._reference = ref.copy()
+        st.neighbors.list = build_neighbor_list(ref, st.neighbors.cutoff + st.neighbors.skin)
+    st.neighbors.builds = data["neighbour_builds"]
+    st.timings.update(data["timings"])
+    sim.set_aggregates(data["aggregates"])
+
+
+def truncate_csv(path: Path, last_step: int) -> None:
+    """Keep the header and the rows up to ``last_step`` (column ``step``); drop a torn line."""
+    if not path.is_file():
+        return
+    with open(path, newline="") as handle:
+        rows = list(csv.reader(handle))
+    if not rows:
+        return
+    header, body = rows[0], rows[1:]
+    k = header.index("step")
+    kept = []
+    for row in body:
+        if len(row) != len(header):
+            break
+        try:
+            if int(float(row[k])) > last_step:
+                break
+        except ValueError:
+            break
+        kept.append(row)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as handle:
+        w = csv.writer(handle)
+        w.writerow(header)
+        w.writerows(kept)
+    os.replace(tmp, path)
+
+
+def vtu_frames(directory: Path, last_step: int, dt: float) -> list[tuple[float, str]]:
+    """Existing VTU frames up to ``last_step``; later ones are removed."""
+    entries = []
+    for path in sorted((Path(directory) / "frames").glob("frame_*.vtu")):
+        match = re.fullmatch(r"frame_(\d+)\.vtu", path.name)
+        if not match:
+            continue
+        step = int(match.group(1))
+        if step > last_step:
+            path.unlink()
+        else:
+            entries.append((step * dt, f"frames/{path.name}"))
+    return entries
