@@ -259,9 +259,15 @@ def test_sigkill_leaves_every_finished_frame_readable(tmp_path, delay):
     time.sleep(delay)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(timeout=30)
+    with h5py.File(out / "frames.h5", "r") as f:  # openable as it was left
+        assert f["time"].shape[0] >= 1
+    from mpsflow.output import rebuild_frames_index
+
+    assert rebuild_frames_index(out)
+    files = [p for p in (out / "frames").glob("frame_*.h5") if not p.name.endswith(".tmp")]
     with h5py.File(out / "frames.h5", "r") as f:
         n = f["time"].shape[0]
-        assert n >= 1
+        assert n == len(files)  # every finished frame file is indexed
         assert np.all(np.isfinite(f["position"][n - 1]))
     # Finished frames were renamed into place whole; a torn one can only be a *.tmp.vtu.
     pvd = (out / "frames.pvd").read_text()

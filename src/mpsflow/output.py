@@ -85,11 +85,12 @@ class HDF5Writer:
     """All frames through one HDF5 file, ``frames.h5``, that survives a kill at any moment.
 
     Each frame is its own file ``frames/frame_NNNNNNN.h5``, written to a temporary name and
-    renamed when complete. ``frames.h5`` holds the static fields (``kind``, attributes), the
-    ``time`` and ``step`` of every finished frame, and virtual datasets of shape
-    (n_frames, N, ...) that map the frame files; it is rebuilt under a temporary name and
-    renamed after every frame. A reader therefore always finds either the old or the new
-    complete file, never a torn one.
+    renamed when complete. ``frames.h5`` is an index: the static fields (``kind``, attributes),
+    the ``time`` and ``step`` of the frames, and virtual datasets of shape (n_frames, N, ...)
+    mapping the frame files. Rebuilding it costs O(n_frames), so it is rewritten (under a
+    temporary name, then renamed) after the first frame, at every checkpoint and at the end;
+    after a kill it may lag behind the frame files, and :func:`rebuild_frames_index` (run by
+    ``mpsflow plot`` and on resume) brings it up to date. A reader never finds a torn file.
     """
 
     FIELDS = (("position", "f8"), ("velocity", "f8"), ("pressure_raw", "f8"), ("pressure", "f8"),
@@ -135,7 +136,13 @@ class HDF5Writer:
         os.replace(tmp, self.directory / name)
         self.frames = [fr for fr in self.frames if fr[1] != sim.step_index]
         self.frames.append((sim.time, sim.step_index, name))
-        self._write_master()
+        if len(self.frames) == 1:
+            self._write_master()
+
+    def sync(self, sim=None) -> None:
+        """Bring frames.h5 up to date with the frame files written so far."""
+        if self._static is not None and self.frames:
+            self._write_master()
 
     def _write_master(self) -> None:
         st = self._static
@@ -158,7 +165,34 @@ class HDF5Writer:
         os.replace(tmp, self.path)
 
     def close(self, sim) -> None:
-        pass
+        self.sync()
+
+
+def rebuild_frames_index(directory: Path) -> bool:
+    """Rewrite ``frames.h5`` from the frame files in ``directory/frames`` (after a kill).
+    Returns False when there is nothing to index."""
+    import re
+
+    directory = Path(directory)
+    files = sorted(p for p in (directory / "frames").glob("frame_*.h5")
+                   if re.fullmatch(r"frame_\d+\.h5", p.name))
+    index = directory / "frames.h5"
+    if not files or not index.is_file():
+        return False
+    with h5py.File(index, "r") as f:
+        known = int(f["time"].shape[0])
+        static = {"case": f.attrs["case"], "dim": int(f.attrs["dim"]),
+                  "spacing": float(f.attrs["spacing"]), "kind": f["kind"][:]}
+    if known == len(files):
+        return True
+    writer = HDF5Writer(directory)
+    writer._static = {**static, "n": static["kind"].shape[0]}
+    for path in files:
+        with h5py.File(path, "r") as f:
+            writer.frames.append((float(f.attrs["time"]), int(f.attrs["step"]),
+                                  f"frames/{path.name}"))
+    writer._write_master()
+    return True
 
 
 class DiagnosticsWriter:

@@ -181,6 +181,9 @@ def plot_run(run_dir: str | Path) -> list[Path]:
     for needed in ("case.toml", "diagnostics.csv", "frames.h5"):
         if not (run_dir / needed).is_file():
             raise CaseError(f"{run_dir}: not a finished run directory (missing {needed})")
+    from .output import rebuild_frames_index
+
+    rebuild_frames_index(run_dir)  # a killed run's index may lag behind its frame files
     case = tomllib.loads((run_dir / "case.toml").read_text())
     times = case.get("output", {}).get("figure_times", [0.02, 0.4, 0.8])
     written = plot_pressure_maps(run_dir, times)

@@ -164,6 +164,9 @@ class Simulation:
         for w in (self.diagnostics, self.instruments):
             if w is not None:
                 w.flush()
+        for w in self.writers:
+            if hasattr(w, "sync"):
+                w.sync(self)
         return write_checkpoint(self)
 
     # -------------------------------------------------------------- the loop
