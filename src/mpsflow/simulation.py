@@ -187,10 +187,7 @@ class Simulation:
                 _stop_signals(self):
             if out is not None:
                 out.mkdir(parents=True, exist_ok=True)
-                if resume_step is None:
-                    atomic_write_text(out / "case.toml", case.to_toml())
-                else:
-                    atomic_write_text(out / "case.toml", case.to_toml())
+                atomic_write_text(out / "case.toml", case.to_toml())
                 for w in [*self.writers, self.diagnostics, self.instruments]:
                     w.open(self, resume_step) if resume_step is not None else w.open(self)
                     stack.callback(w.close, self)
