@@ -265,6 +265,41 @@ def validate(
 
 
 @app.command()
+def bench(
+    sizes: str = typer.Option("0.025,0.0125,0.00625,0.003125,0.0015625,1m", "--sizes",
+                              help="particle spacings of the paper's dam break [m]; '1m' is "
+                              "a case of a million particles"),
+    threads: str = typer.Option("1,2", "--threads", help="thread counts to run"),
+    steps: int = typer.Option(20, "--steps", min=1, help="timed steps per size"),
+    warmup: int = typer.Option(3, "--warmup", min=1, help="untimed steps first"),
+    out: Path = typer.Option(Path("runs/bench"), "--out", "-o"),
+) -> None:
+    """Time the solver per size and thread count; writes bench.json and bench.md."""
+    from .studies.bench import run_bench
+
+    size_list = [s.strip() for s in sizes.split(",") if s.strip()]
+    try:
+        thread_list = [int(t) for t in threads.split(",") if t.strip()]
+        for s in size_list:
+            if s != "1m" and not float(s) > 0:
+                raise ValueError(s)
+    except ValueError as err:
+        _fail(f"--sizes/--threads: not a positive number ({err})", EXIT_BAD_INPUT)
+    if not size_list or not thread_list or min(thread_list) < 1:
+        _fail("--sizes and --threads need at least one positive value", EXIT_BAD_INPUT)
+
+    def show(row):
+        if "error" in row:
+            typer.echo(f"l0 = {row['size']}, {row['threads']} thread(s): failed: {row['error']}")
+        else:
+            typer.echo(f"l0 = {row['size']}, {row['threads']} thread(s): {row['particles']} "
+                       f"particles, {row['ms_per_step']:.2f} ms/step")
+
+    run_bench(out, size_list, thread_list, warmup=warmup, steps=steps, progress=show)
+    typer.echo((out / "bench.md").read_text())
+
+
+@app.command()
 def plot(run_dir: Path = typer.Argument(..., help="directory of a finished run")) -> None:
     """Redraw the figures of a finished run from its frames.h5 and diagnostics.csv."""
     from .plotting import plot_run

@@ -1,0 +1,122 @@
+"""Benchmark harness: ``mpsflow bench [--sizes ...] [--threads 1,2] --out DIR``.
+
+The paper's dam break at several particle spacings, plus a case of about a million particles
+(a 2.5 m x 0.625 m column in a tank 8 m long, l0 = 1.25 mm: 10^6 fluid particles, selected by
+the size name ``1m``). Each
+(size, thread count) runs in its own process, so that its peak memory is its own. A run does a
+few warm-up steps (Numba compilation is cached beforehand), then times every step of a fixed
+number of steps.
+
+Per row: particles, ms per step (median), particle-steps per second, peak resident memory,
+bytes per particle, PPE iterations per step, and the share of the step spent in neighbour
+search, PPE assembly, PPE solve and the rest. Results go to ``bench.json`` and ``bench.md``.
+Timings are measurements of this machine, never assertions of the test suite.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+DEFAULT_SIZES = ["0.025", "0.0125", "0.00625", "0.003125", "0.0015625", "1m"]
+MILLION = {"particles.spacing": 0.00125, "geometry.tank_width": 8.0,
+           "geometry.column_width": 2.5, "geometry.column_height": 0.625,
+           "geometry.tank_height": 0.7}  # 2000 x 500 fluid particles
+
+
+def case_overrides(size: str) -> dict:
+    if size == "1m":
+        spacing = MILLION["particles.spacing"]
+        base = dict(MILLION)
+    else:
+        spacing = float(size)
+        base = {"particles.spacing": spacing}
+    # Keep the Courant number of the paper's case: dt proportional to l0.
+    return {**base, "time.dt": 0.001 * spacing / 0.025, "output.figures": False}
+
+
+_WORKER = r"""
+import json, resource, sys, time
+import numpy as np
+from mpsflow import Simulation, load_case
+overrides, warmup, steps = json.loads(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+case = load_case("dam-break", {**overrides,
+                               "time.end_time": (warmup + steps) * overrides["time.dt"]})
+sim = Simulation(case)
+times, iters = [], []
+marks = {}
+def clock(s, stats):
+    now = time.perf_counter()
+    if stats.step == warmup:
+        marks["t"] = now
+        marks["phases"] = dict(s.stepper.timings)
+    elif stats.step > warmup:
+        times.append(now - marks.setdefault("last", marks["t"]))
+        marks["last"] = now
+        iters.append(stats.ppe_iterations)
+sim.callbacks.append(clock)
+sim.run()
+total = sum(times)
+phases = {k: v - marks["phases"][k] for k, v in sim.stepper.timings.items()}
+step_part = sum(phases.values())
+peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(json.dumps({"particles": sim.particles.n, "fluid": sim.particles.count(0),
+                  "ms_per_step": 1000 * float(np.median(times)),
+                  "particle_steps_per_s": sim.particles.n * len(times) / total,
+                  "peak_rss_mb": peak_kb / 1024, "bytes_per_particle": 1024 * peak_kb / sim.particles.n,
+                  "ppe_iterations": float(np.mean(iters)), "threads": sim.threads,
+                  "share_neighbours": phases["neighbors"] / total,
+                  "share_ppe_assembly": phases["ppe_assembly"] / total,
+                  "share_ppe_solve": phases["ppe_solve"] / total,
+                  "share_rest": 1 - (phases["neighbors"] + phases["ppe_assembly"] + phases["ppe_solve"]) / total}))
+"""
+
+
+def run_one(size: str, threads: int, warmup: int, steps: int, timeout: float) -> dict:
+    env = dict(os.environ, MPSFLOW_THREADS=str(threads), NUMBA_NUM_THREADS=str(max(threads, 1)))
+    proc = subprocess.run([sys.executable, "-c", _WORKER, json.dumps(case_overrides(size)),
+                           str(warmup), str(steps)], capture_output=True, text=True, env=env,
+                          timeout=timeout)
+    if proc.returncode != 0:
+        tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+        return {"size": size, "threads": threads, "error": tail}
+    row = json.loads(proc.stdout.strip().splitlines()[-1])
+    row.update(size=size, threads=threads)
+    return row
+
+
+def run_bench(out: Path, sizes: list[str], threads: list[int], warmup: int = 3,
+              steps: int = 20, timeout: float = 3600.0, progress=None) -> list[dict]:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for size in sizes:
+        for t in threads:
+            rows.append(run_one(size, t, warmup, steps, timeout))
+            if progress:
+                progress(rows[-1])
+            (out / "bench.json").write_text(json.dumps(rows, indent=2) + "\n")
+    write_bench_table(out, rows)
+    return rows
+
+
+def write_bench_table(out: Path, rows: list[dict]) -> Path:
+    header = ["l0 [m]", "threads", "particles", "ms/step", "particle-steps/s", "peak RSS [MB]",
+              "bytes/particle", "PPE it/step", "neighbours", "PPE assembly", "PPE solve", "rest"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for r in rows:
+        if "error" in r:
+            lines.append(f"| {r['size']} | {r['threads']} | failed: {r['error']} |")
+            continue
+        lines.append("| " + " | ".join([
+            r["size"], str(r["threads"]), str(r["particles"]), f"{r['ms_per_step']:.2f}",
+            f"{r['particle_steps_per_s']:.3g}", f"{r['peak_rss_mb']:.0f}",
+            f"{r['bytes_per_particle']:.0f}", f"{r['ppe_iterations']:.1f}",
+            *[f"{100 * r[k]:.0f} %" for k in ("share_neighbours", "share_ppe_assembly",
+                                              "share_ppe_solve", "share_rest")]]) + " |")
+    path = Path(out) / "bench.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path

@@ -1,0 +1,28 @@
+"""The benchmark harness produces its table; speed itself is measured, never asserted."""
+
+import json
+
+from mpsflow.studies.bench import case_overrides, run_bench
+
+
+def test_bench_rows_and_table(tmp_path):
+    rows = run_bench(tmp_path, ["0.05"], [1], warmup=1, steps=2)
+    assert len(rows) == 1 and "error" not in rows[0], rows
+    row = rows[0]
+    assert row["fluid"] == 5 * 10  # a 0.25 x 0.5 column at l0 = 0.05
+    assert row["ms_per_step"] > 0 and row["particle_steps_per_s"] > 0
+    shares = [row[k] for k in ("share_neighbours", "share_ppe_assembly", "share_ppe_solve",
+                               "share_rest")]
+    assert abs(sum(shares) - 1.0) < 1e-9 and all(s >= 0 for s in shares[:3])
+    assert json.loads((tmp_path / "bench.json").read_text())[0]["size"] == "0.05"
+    assert "| 0.05 | 1 | " in (tmp_path / "bench.md").read_text()
+
+
+def test_million_case_has_a_million_fluid_particles():
+    from mpsflow import load_case
+
+    case = load_case("dam-break", case_overrides("1m"))
+    g, l0 = case.geometry, case.particles.spacing
+    fluid = round(g.column_width / l0) * round(g.column_height / l0)
+    assert fluid == 1_000_000
+    assert case.time.dt == 0.001 * l0 / 0.025
