@@ -45,8 +45,6 @@ class DamBreakGeometry(_Section):
     tank_height: PositiveFloat = 0.6
     column_width: PositiveFloat = 0.25
     column_height: PositiveFloat = 0.5
-    depth: PositiveFloat | None = Field(
-        default=None, description="extent along z in 3D (unused in 2D)")
 
 
 class HydrostaticGeometry(_Section):
@@ -56,7 +54,6 @@ class HydrostaticGeometry(_Section):
     tank_width: PositiveFloat = 0.5
     tank_height: PositiveFloat = 0.6
     water_depth: PositiveFloat = 0.5
-    depth: PositiveFloat | None = None
 
 
 Geometry = Annotated[Union[DamBreakGeometry, HydrostaticGeometry], Field(discriminator="kind")]

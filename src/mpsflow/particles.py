@@ -1,8 +1,8 @@
 """Particle state as a structure of arrays.
 
 Every field is a contiguous NumPy array indexed by particle; the compiled kernels take these
-arrays directly. Particle order may change (the neighbour search sorts particles by cell for
-memory locality); ``ids`` keeps each particle's original index so outputs stay comparable.
+arrays directly. ``ids`` holds each particle's original index: outputs are written in that order, so they stay
+comparable if a later version reorders particles in memory.
 """
 
 from __future__ import annotations
@@ -14,8 +14,6 @@ import numpy as np
 FLUID = 0
 WALL = 1  # in the PPE, never moved
 DUMMY = 2  # completes the number density of walls only
-
-TYPE_NAMES = {FLUID: "fluid", WALL: "wall", DUMMY: "dummy"}
 
 
 @dataclass
@@ -52,22 +50,7 @@ class Particles:
     def count(self, kind: int) -> int:
         return int(np.count_nonzero(self.kind == kind))
 
-    @property
-    def fluid(self) -> np.ndarray:
-        return self.kind == FLUID
-
     def copy(self) -> "Particles":
         return Particles(**{k: getattr(self, k).copy() for k in
                             ("position", "velocity", "kind", "ids", "pressure", "pressure_raw",
                              "number_density", "surface")})
-
-    def permute(self, order: np.ndarray) -> None:
-        """Reorder every field in place by ``order`` (new[i] = old[order[i]])."""
-        for name in ("position", "velocity", "kind", "ids", "pressure", "pressure_raw",
-                     "number_density", "surface"):
-            setattr(self, name, np.ascontiguousarray(getattr(self, name)[order]))
-
-    def in_original_order(self, values: np.ndarray) -> np.ndarray:
-        out = np.empty_like(values)
-        out[self.ids] = values
-        return out
