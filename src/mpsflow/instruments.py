@@ -15,7 +15,6 @@ particles.
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
 import numba as nb
@@ -106,16 +105,9 @@ class Instruments:
     def open(self, sim, resume_step: int | None = None) -> None:
         if self.path is None:
             return
-        if resume_step is not None:
-            from .checkpoint import truncate_csv
+        from .output import open_step_csv
 
-            truncate_csv(self.path, resume_step)
-            self._handle = open(self.path, "a", newline="")
-            self._writer = csv.writer(self._handle)
-            return
-        self._handle = open(self.path, "w", newline="")
-        self._writer = csv.writer(self._handle)
-        self._writer.writerow(self.columns)
+        self._handle, self._writer = open_step_csv(self.path, self.columns, resume_step)
 
     def flush(self) -> None:
         if self._handle is not None:

@@ -206,16 +206,7 @@ class DiagnosticsWriter:
         self._pending = 0
 
     def open(self, sim, resume_step: int | None = None) -> None:
-        if resume_step is not None:
-            from .checkpoint import truncate_csv
-
-            truncate_csv(self.path, resume_step)
-            self._handle = open(self.path, "a", newline="")
-            self._writer = csv.writer(self._handle)
-            return
-        self._handle = open(self.path, "w", newline="")
-        self._writer = csv.writer(self._handle)
-        self._writer.writerow(COLUMNS)
+        self._handle, self._writer = open_step_csv(self.path, COLUMNS, resume_step)
 
     def row(self, values: tuple) -> None:
         self._writer.writerow([f"{v:.10g}" if isinstance(v, float) else v for v in values])
@@ -232,6 +223,21 @@ class DiagnosticsWriter:
         if self._handle is not None:
             self._handle.close()
             self._handle = None
+
+
+def open_step_csv(path: Path, header, resume_step: int | None):
+    """Open a one-row-per-step CSV: new with its header, or, on resume, cut back to the
+    checkpoint's step and appended to. Returns (file handle, csv writer)."""
+    if resume_step is not None:
+        from .checkpoint import truncate_csv
+
+        truncate_csv(path, resume_step)
+        handle = open(path, "a", newline="")
+        return handle, csv.writer(handle)
+    handle = open(path, "w", newline="")
+    writer = csv.writer(handle)
+    writer.writerow(header)
+    return handle, writer
 
 
 def read_diagnostics(directory: Path) -> dict[str, np.ndarray]:
