@@ -97,26 +97,23 @@ class Instruments:
             hi = np.array(f.upper[: self.dim])
             inside = np.all((particles.position >= lo) & (particles.position <= hi), axis=1)
             self.force_masks.append(inside & (particles.kind == WALL))
-        self.path = None if directory is None else Path(directory) / "instruments.csv"
-        self._handle = None
-        self._writer = None
+        from .output import StepCSV
+
+        self._csv = (None if directory is None
+                     else StepCSV(Path(directory) / "instruments.csv", self.columns))
         self.last: dict[str, float] = {}
 
     def open(self, sim, resume_step: int | None = None) -> None:
-        if self.path is None:
-            return
-        from .output import open_step_csv
-
-        self._handle, self._writer = open_step_csv(self.path, self.columns, resume_step)
+        if self._csv is not None:
+            self._csv.open(sim, resume_step)
 
     def flush(self) -> None:
-        if self._handle is not None:
-            self._handle.flush()
+        if self._csv is not None:
+            self._csv.flush()
 
     def close(self, sim) -> None:
-        if self._handle is not None:
-            self._handle.close()
-            self._handle = None
+        if self._csv is not None:
+            self._csv.close(sim)
 
     def record(self, sim) -> dict[str, float]:
         p = sim.particles
@@ -146,7 +143,6 @@ class Instruments:
         for spec, mask in zip(self.cfg.wall_forces, self.force_masks):
             row[spec.name] = float(self.l0 ** (self.dim - 1) * p.pressure[mask].sum())
         self.last = row
-        if self._writer is not None:
-            self._writer.writerow([f"{row[c]:.10g}" if isinstance(row[c], float) else row[c]
-                                   for c in self.columns])
+        if self._csv is not None:
+            self._csv.row([row[c] for c in self.columns])
         return row

@@ -195,20 +195,31 @@ def rebuild_frames_index(directory: Path) -> bool:
     return True
 
 
-class DiagnosticsWriter:
-    """``diagnostics.csv``: one row per step (and the initial state as step 0)."""
+class StepCSV:
+    """A CSV file with one row per step: created with its header, or, on resume, cut back to
+    the checkpoint's step and appended to. Rows are flushed every ``flush_every`` writes."""
 
-    def __init__(self, directory: Path, flush_every: int = 200):
-        self.path = Path(directory) / "diagnostics.csv"
+    def __init__(self, path: Path, header, flush_every: int = 200):
+        self.path = Path(path)
+        self.header = list(header)
         self.flush_every = flush_every
         self._handle = None
         self._writer = None
         self._pending = 0
 
-    def open(self, sim, resume_step: int | None = None) -> None:
-        self._handle, self._writer = open_step_csv(self.path, COLUMNS, resume_step)
+    def open(self, sim=None, resume_step: int | None = None) -> None:
+        if resume_step is not None:
+            from .checkpoint import truncate_csv
 
-    def row(self, values: tuple) -> None:
+            truncate_csv(self.path, resume_step)
+            self._handle = open(self.path, "a", newline="")
+            self._writer = csv.writer(self._handle)
+            return
+        self._handle = open(self.path, "w", newline="")
+        self._writer = csv.writer(self._handle)
+        self._writer.writerow(self.header)
+
+    def row(self, values) -> None:
         self._writer.writerow([f"{v:.10g}" if isinstance(v, float) else v for v in values])
         self._pending += 1
         if self._pending >= self.flush_every:
@@ -219,25 +230,17 @@ class DiagnosticsWriter:
         if self._handle is not None:
             self._handle.flush()
 
-    def close(self, sim) -> None:
+    def close(self, sim=None) -> None:
         if self._handle is not None:
             self._handle.close()
             self._handle = None
 
 
-def open_step_csv(path: Path, header, resume_step: int | None):
-    """Open a one-row-per-step CSV: new with its header, or, on resume, cut back to the
-    checkpoint's step and appended to. Returns (file handle, csv writer)."""
-    if resume_step is not None:
-        from .checkpoint import truncate_csv
+class DiagnosticsWriter(StepCSV):
+    """``diagnostics.csv``: one row per step (and the initial state as step 0)."""
 
-        truncate_csv(path, resume_step)
-        handle = open(path, "a", newline="")
-        return handle, csv.writer(handle)
-    handle = open(path, "w", newline="")
-    writer = csv.writer(handle)
-    writer.writerow(header)
-    return handle, writer
+    def __init__(self, directory: Path, flush_every: int = 200):
+        super().__init__(Path(directory) / "diagnostics.csv", COLUMNS, flush_every)
 
 
 def read_diagnostics(directory: Path) -> dict[str, np.ndarray]:
