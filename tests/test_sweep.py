@@ -112,11 +112,10 @@ def test_negative_pressure_study_shows_the_papers_trends(tmp_path):
 
 
 def test_sweep_submits_to_an_existing_scheduler(tmp_path):
-    from distributed import LocalCluster
+    from mpsflow.studies.sweep import local_cluster
 
     cases = plan_sweep("dam-break", {"time.dt": [0.002]}, tmp_path, TINY)
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
-                      dashboard_address=None) as cluster:
+    with local_cluster(1) as cluster:  # stands for a scheduler started elsewhere
         results = run_sweep(cases, tmp_path, scheduler=cluster.scheduler_address)
     assert [r.status for r in results] == ["done"]
     assert results[0].summary["steps"] == 2

@@ -20,7 +20,7 @@ def plot(run_dir, *args, **kwargs):
     return plot_run(run_dir, *args, **kwargs)
 
 
-__version__ = "0.1.0"
+__version__ = "0.3.0"
 
 __all__ = ["CaseConfig", "builtin_cases", "load_case", "CaseError", "MPSFlowError",
            "PressureSolveError", "SimulationError", "Simulation", "run", "plot", "__version__"]

@@ -24,10 +24,11 @@ CHECKPOINT = "checkpoint.h5"
 
 
 def write_checkpoint(sim, path: Path | None = None) -> Path:
+    from .output import atomic_target
+
     path = Path(path) if path is not None else sim.output_dir / CHECKPOINT
-    tmp = path.with_name(path.name + ".tmp")
     st = sim.stepper
-    with h5py.File(tmp, "w") as f:
+    with atomic_target(path) as tmp, h5py.File(tmp, "w") as f:
         f.attrs["case"] = sim.case.to_toml()
         f.attrs["step"] = st.step_index
         f.attrs["time"] = st.time
@@ -53,7 +54,6 @@ def write_checkpoint(sim, path: Path | None = None) -> Path:
             for key, value in counters.items():
                 f.attrs[f"multigrid_{key}"] = value
         f.flush()
-    os.replace(tmp, path)
     return path
 
 

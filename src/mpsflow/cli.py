@@ -14,8 +14,50 @@ import typer
 
 from .errors import CaseError, MPSFlowError, RunInterrupted, SimulationError
 
+
+def _help_shows_metavars() -> None:
+    """typer >= 0.20 labels every parameter in --help with its Python type (``<bool>`` beside a
+    flag, ``<str>``, ``<int range> [x>=1]``) and writes a required argument as ``{case}`` in the
+    usage line. Our help names each value by its metavar (CASE, N, DIR) and flags by
+    themselves, as click and argparse do; the labels told a user nothing."""
+    core = getattr(typer, "core", None)
+    option = getattr(core, "TyperOption", None)
+    argument = getattr(core, "TyperArgument", None)
+    if option is not None and hasattr(option, "display_type_rich"):
+        def option_label(self, ctx):
+            if self.metavar is not None:
+                return self.metavar
+            return None if getattr(self, "is_flag", False) else self.display_type(ctx)
+        option.display_type_rich = option_label
+    if argument is not None and hasattr(argument, "display_type_rich"):
+        argument.display_type_rich = lambda self, ctx: None
+    if argument is not None and hasattr(argument, "_usage_display_name"):
+        def usage_name(self):
+            name = self.display_name_raw
+            return (name if self.required else f"[{name}]") + ("..." if self.nargs != 1 else "")
+        argument._usage_display_name = usage_name
+
+
+_help_shows_metavars()
+
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="MPS (Moving Particle Semi-implicit) free-surface flow simulations.")
+
+
+def _version(value: bool) -> None:
+    if value:
+        from . import __version__
+
+        typer.echo(f"mpsflow {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main_options(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                 help="print the version and exit"),
+) -> None:
+    """MPS (Moving Particle Semi-implicit) free-surface flow simulations."""
 
 EXIT_BAD_INPUT = 2
 EXIT_SIMULATION_FAILED = 3
@@ -26,6 +68,37 @@ EXIT_VALIDATION_FAILED = 1
 def _fail(message: str, code: int) -> None:
     typer.echo(f"mpsflow: error: {message}", err=True)
     raise typer.Exit(code)
+
+
+def _stopped(message: str) -> None:
+    """A stop asked for by the user (SIGINT, SIGTERM) is not an error: say where things are."""
+    typer.echo(f"mpsflow: {message}", err=True)
+    raise typer.Exit(EXIT_INTERRUPTED)
+
+
+def _warn(notes: list[str]) -> None:
+    for note in notes:
+        typer.echo(f"mpsflow: warning: {note}", err=True)
+
+
+def _check_workers(workers: int) -> None:
+    if workers < 1:
+        _fail(f"--workers {workers}: expected at least 1", EXIT_BAD_INPUT)
+
+
+# Options shared by the commands that run many cases (sweep, study, compare, validate).
+HELP_OUT_SWEEP = "directory of the cases and the report (rerun to resume)"
+HELP_WORKERS = ("local dask.distributed worker processes, one case each at a time "
+                "(1: run the cases one after another in this process)")
+HELP_SCHEDULER = ("address of a running Dask scheduler (e.g. tcp://host:8786) to run the "
+                  "cases on instead of local workers")
+HELP_QUIET = "no progress bar and no table on the terminal"
+# One definition of the options every many-case command takes (typer reads them per command).
+WORKERS_OPTION = typer.Option(2, "--workers", "-w", metavar="N", help=HELP_WORKERS)
+SCHEDULER_OPTION = typer.Option(None, "--scheduler", metavar="ADDRESS", help=HELP_SCHEDULER)
+QUIET_OPTION = typer.Option(False, "--quiet", "-q", help=HELP_QUIET)
+HELP_PRESET = ("replace the case's scheme table by this preset (and set the radii it names); "
+               "--set applies after it")
 
 
 def _overrides(assignments: list[str]) -> dict:
@@ -40,13 +113,16 @@ def _overrides(assignments: list[str]) -> dict:
 
 @app.command()
 def run(
-    case: Optional[str] = typer.Argument(None, help="built-in case name (see `mpsflow cases`), "
+    case: Optional[str] = typer.Argument(None, metavar="CASE", help="built-in case name (see `mpsflow cases`), "
                                          "a case TOML file, or a run directory holding "
                                          "case.toml"),
     set_: Optional[List[str]] = typer.Option(None, "--set", "-s", metavar="KEY=VALUE",
-                                             help="override a case value, e.g. time.dt=0.0005"),
-    out: Optional[Path] = typer.Option(None, "--out", "-o",
-                                       help="output directory [default: runs/<case name>]"),
+                                             help="override a case value, e.g. time.dt=0.0005 "
+                                             "(re=3.1 sets all three radii)"),
+    preset: Optional[str] = typer.Option(None, "--preset", "-p", metavar="NAME",
+                                         help=HELP_PRESET),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", metavar="DIR",
+                                       help="output directory (default: runs/<case name>)"),
     resume: Optional[Path] = typer.Option(None, "--resume", metavar="DIR",
                                           help="continue the stopped run in DIR from its "
                                           "checkpoint (only time.end_time may be changed)"),
@@ -58,11 +134,12 @@ def run(
     from .config import load_case
     from .simulation import Simulation
 
+    notes: list[str] = []
     try:
         overrides = _overrides(set_ or [])
         if resume is not None:
-            if case is not None or out is not None:
-                raise CaseError("--resume DIR takes no CASE and no --out")
+            if case is not None or out is not None or preset is not None:
+                raise CaseError("--resume DIR takes no CASE, no --out and no --preset")
             extra = sorted(set(overrides) - {"time.end_time"})
             if extra:
                 raise CaseError(f"--resume: only time.end_time can change, not {extra[0]}")
@@ -71,23 +148,28 @@ def run(
             cfg = load_case(resume / "case.toml", overrides)
             target = resume
             sim = Simulation(cfg, output_dir=target, progress=not quiet, resume=True)
+            if sim.finished:
+                typer.echo(f"{target}: the run is finished (step {sim.step_index}, t = "
+                           f"{sim.time:.6g} s); nothing to do, nothing changed. To continue "
+                           "it, raise the end time: --set time.end_time=T")
+                return
         else:
             if case is None:
                 raise CaseError("missing CASE (a built-in case, a case file or a run directory)")
-            cfg = load_case(case, overrides)
+            cfg = load_case(case, overrides, preset=preset, notes=notes)
             target = out if out is not None else Path("runs") / cfg.name
             sim = Simulation(cfg, output_dir=target, progress=not quiet, force=force)
     except CaseError as err:
         _fail(str(err), EXIT_BAD_INPUT)
+    _warn(notes)
     try:
         summary = sim.run()
     except CaseError as err:
         _fail(str(err), EXIT_BAD_INPUT)
     except RunInterrupted as err:
-        _fail(f"interrupted: {err}", EXIT_INTERRUPTED)
+        _stopped(str(err))
     except KeyboardInterrupt:
-        _fail(f"interrupted at step {sim.step_index}; outputs so far are in {target}",
-              EXIT_INTERRUPTED)
+        _stopped(f"stopped at step {sim.step_index}; outputs so far are in {target}")
     except SimulationError as err:
         _fail(f"simulation failed: {err}; the last good state (step {sim.step_index}) is in "
               f"{target}/checkpoint.h5", EXIT_SIMULATION_FAILED)
@@ -95,18 +177,24 @@ def run(
         import errno
 
         reason = "disk full" if err.errno == errno.ENOSPC else (err.strerror or str(err))
-        _fail(f"cannot write output in {target}: {reason} ({getattr(err, 'filename', '')})",
-              EXIT_SIMULATION_FAILED)
+        where = f" ({err.filename})" if getattr(err, "filename", None) else ""
+        _fail(f"cannot write output in {target}: {reason}{where}; the last checkpoint is "
+              f"intact: free space, then mpsflow run --resume {target}", EXIT_SIMULATION_FAILED)
     if not quiet:
+        resumed = (f", resumed from step {summary['resumed_from_step']}"
+                   if summary.get("resumed_from_step") is not None else "")
         typer.echo(
             f"{summary['steps']} steps, {summary['n_fluid']} fluid / {summary['n_wall']} wall / "
-            f"{summary['n_dummy']} dummy particles, {summary['wall_time_s']:.2f} s "
-            f"({summary['particle_steps_per_s']:.3g} particle-steps/s); "
+            f"{summary['n_dummy']} dummy particles, {summary['wall_time_s']:.2f} s{resumed} "
+            f"({summary['particle_steps_per_s']:.3g} particle-steps/s, {summary['threads']} "
+            f"thread(s): {summary['threads_reason']}); "
             f"raw P < 0 share: mean {100 * summary['neg_frac_mean']:.1f} %, "
             f"final {100 * summary['neg_frac_final']:.1f} %")
         if summary["fluid_outside_domain_max"]:
-            typer.echo(f"warning: up to {summary['fluid_outside_domain_max']} fluid particles "
-                       "left the domain (see n_outside in diagnostics.csv)")
+            typer.echo(f"note: up to {summary['fluid_outside_domain_max']} fluid particles flew "
+                       "out of the tank's box (splash above twice its height, or through an "
+                       "open side); they stay in the run as free particles. n_outside in "
+                       "diagnostics.csv counts them per step (README: 'Splash and the domain')")
         typer.echo(f"outputs in {target}")
 
 
@@ -139,28 +227,37 @@ def _run_with_progress(total: int, quiet: bool, work):
 
 @app.command()
 def sweep(
-    case: str = typer.Argument(..., help="built-in case name or case file"),
+    case: str = typer.Argument(..., metavar="CASE", help="built-in case name or case file"),
     grid: List[str] = typer.Option(..., "--grid", "-g", metavar="KEY=V1,V2,...",
                                    help="values of a case key; KEY may be 'a+b' (set together) "
                                    "or 're' (all three radii)"),
     set_: Optional[List[str]] = typer.Option(None, "--set", "-s", metavar="KEY=VALUE",
                                              help="override applied to every case"),
-    out: Path = typer.Option(..., "--out", "-o", help="sweep directory (resumable)"),
-    workers: int = typer.Option(2, "--workers", "-w", min=1,
-                                help="local dask.distributed workers (1: run in this process)"),
-    scheduler: Optional[str] = typer.Option(None, "--scheduler",
-                                            help="address of an existing Dask scheduler"),
-    quiet: bool = typer.Option(False, "--quiet", "-q"),
+    preset: Optional[str] = typer.Option(None, "--preset", "-p", metavar="NAME",
+                                         help=HELP_PRESET),
+    out: Path = typer.Option(..., "--out", "-o", metavar="DIR",
+                             help="sweep directory: one folder per case, sweep.csv and sweep.md "
+                             "(rerun to resume)"),
+    workers: int = WORKERS_OPTION,
+    scheduler: Optional[str] = SCHEDULER_OPTION,
+    quiet: bool = QUIET_OPTION,
 ) -> None:
     """Run every combination of the grid as its own case directory and collect one table."""
     from .studies.sweep import parse_grid, plan_sweep, run_sweep
 
+    _check_workers(workers)
+    notes: list[str] = []
     try:
-        cases_planned = plan_sweep(case, parse_grid(grid), out, _overrides(set_ or []))
+        cases_planned = plan_sweep(case, parse_grid(grid), out, _overrides(set_ or []),
+                                   preset=preset, notes=notes)
     except CaseError as err:
         _fail(str(err), EXIT_BAD_INPUT)
-    results = _run_with_progress(len(cases_planned), quiet, lambda cb: run_sweep(
-        cases_planned, out, workers=workers, scheduler=scheduler, progress=cb))
+    _warn(notes)
+    try:
+        results = _run_with_progress(len(cases_planned), quiet, lambda cb: run_sweep(
+            cases_planned, out, workers=workers, scheduler=scheduler, progress=cb))
+    except RunInterrupted as err:
+        _stopped(str(err))
     failed = [r for r in results if r.status == "failed"]
     if not quiet:
         typer.echo((out / "sweep.md").read_text())
@@ -172,23 +269,31 @@ def sweep(
 
 @app.command()
 def study(
-    name: str = typer.Argument(..., help="negative-pressure"),
-    out: Path = typer.Option(Path("runs/negative-pressure"), "--out", "-o"),
-    workers: int = typer.Option(2, "--workers", "-w", min=1),
-    scheduler: Optional[str] = typer.Option(None, "--scheduler"),
-    quiet: bool = typer.Option(False, "--quiet", "-q"),
+    name: str = typer.Argument(..., metavar="NAME", help="the study: negative-pressure"),
+    out: Path = typer.Option(Path("runs/negative-pressure"), "--out", "-o", metavar="DIR",
+                             help=HELP_OUT_SWEEP),
+    workers: int = WORKERS_OPTION,
+    scheduler: Optional[str] = SCHEDULER_OPTION,
+    quiet: bool = QUIET_OPTION,
 ) -> None:
     """Run a built-in study; 'negative-pressure' reruns the paper's Table 2/3 study."""
     if name != "negative-pressure":
-        _fail(f"study {name!r}: unknown (available: negative-pressure)", EXIT_BAD_INPUT)
+        from .config import did_you_mean
+
+        _fail(f"study {name!r}: unknown{did_you_mean(name, ['negative-pressure'])} "
+              "(available: negative-pressure)", EXIT_BAD_INPUT)
+    _check_workers(workers)
     from .studies.negative_pressure import plan_study, run_study
 
     try:
         total = sum(len(v) for v in plan_study(out).values())
     except CaseError as err:
         _fail(str(err), EXIT_BAD_INPUT)
-    result = _run_with_progress(total, quiet, lambda cb: run_study(
-        out, workers=workers, scheduler=scheduler, progress=cb))
+    try:
+        result = _run_with_progress(total, quiet, lambda cb: run_study(
+            out, workers=workers, scheduler=scheduler, progress=cb))
+    except RunInterrupted as err:
+        _stopped(str(err))
     if "failed" in result:
         for case_name, message in result["failed"]:
             typer.echo(f"failed: {case_name}: {message}", err=True)
@@ -202,12 +307,13 @@ def study(
 @app.command()
 def compare(
     presets: str = typer.Option("standard,textbook,tanaka-masunaga,khayyer-gotoh,"
-                                "truncation-aware", "--presets", "-p",
+                                "truncation-aware", "--presets", "-p", metavar="A,B,...",
                                 help="comma-separated scheme presets"),
-    out: Path = typer.Option(Path("runs/compare"), "--out", "-o"),
-    workers: int = typer.Option(2, "--workers", "-w", min=1),
-    scheduler: Optional[str] = typer.Option(None, "--scheduler"),
-    quiet: bool = typer.Option(False, "--quiet", "-q"),
+    out: Path = typer.Option(Path("runs/compare"), "--out", "-o", metavar="DIR",
+                             help=HELP_OUT_SWEEP),
+    workers: int = WORKERS_OPTION,
+    scheduler: Optional[str] = SCHEDULER_OPTION,
+    quiet: bool = QUIET_OPTION,
 ) -> None:
     """Compare scheme presets on the hydrostatic tank, the Table-3 grid and the dam break."""
     from .config import PRESETS
@@ -222,39 +328,49 @@ def compare(
         plan = plan_compare(names, out)
     except CaseError as err:
         _fail(str(err), EXIT_BAD_INPUT)
+    _check_workers(workers)
     total = sum(len(c) for groups in plan.values() for c in groups.values())
-    _run_with_progress(total, quiet, lambda cb: run_compare(
-        out, names, workers=workers, scheduler=scheduler, progress=cb))
+    try:
+        _run_with_progress(total, quiet, lambda cb: run_compare(
+            out, names, workers=workers, scheduler=scheduler, progress=cb))
+    except RunInterrupted as err:
+        _stopped(str(err))
     typer.echo((out / "compare.md").read_text())
     typer.echo(f"report: {out / 'remedies.md'}")
 
 
 @app.command()
 def validate(
-    resolution: str = typer.Option("coarse", "--resolution", "-r",
+    resolution: str = typer.Option("coarse", "--resolution", "-r", metavar="LEVEL",
                                    help="coarse, medium or fine (runs every level up to it)"),
-    out: Path = typer.Option(Path("runs/validation"), "--out", "-o"),
+    out: Path = typer.Option(Path("runs/validation"), "--out", "-o", metavar="DIR",
+                             help=HELP_OUT_SWEEP),
     reference: Optional[Path] = typer.Option(
-        None, "--reference", help="measured P1 series for the MARIN case: CSV with columns "
+        None, "--reference", metavar="FILE.csv",
+        help="measured P1 series for the MARIN case: CSV with columns "
         "time, value as T = t sqrt(g/H) and p/(rho g H)"),
-    workers: int = typer.Option(2, "--workers", "-w", min=1),
-    scheduler: Optional[str] = typer.Option(None, "--scheduler"),
-    quiet: bool = typer.Option(False, "--quiet", "-q"),
+    workers: int = WORKERS_OPTION,
+    scheduler: Optional[str] = SCHEDULER_OPTION,
+    quiet: bool = QUIET_OPTION,
 ) -> None:
     """Run the validation cases and write a report; exit 1 when a tolerance is missed."""
     from .studies.validation import LEVELS, plan_validation, read_reference, run_validation
 
     if resolution not in LEVELS:
         _fail(f"--resolution {resolution}: expected one of {', '.join(LEVELS)}", EXIT_BAD_INPUT)
+    _check_workers(workers)
     try:
         if reference is not None:
             read_reference(reference)
         total = len(plan_validation(out, resolution))
     except CaseError as err:
         _fail(str(err), EXIT_BAD_INPUT)
-    summary = _run_with_progress(total, quiet, lambda cb: run_validation(
-        out, resolution, workers=workers, scheduler=scheduler, reference=reference,
-        progress=cb))
+    try:
+        summary = _run_with_progress(total, quiet, lambda cb: run_validation(
+            out, resolution, workers=workers, scheduler=scheduler, reference=reference,
+            progress=cb))
+    except RunInterrupted as err:
+        _stopped(str(err))
     report = (out / "validation.md").read_text()
     start = report.index("## Errors and tolerances")
     typer.echo(report[start:report.index("## Figures")])
@@ -266,18 +382,36 @@ def validate(
 
 @app.command()
 def bench(
-    sizes: str = typer.Option("0.025,0.0125,0.00625,0.003125,0.0015625,1m", "--sizes",
-                              help="particle spacings of the paper's dam break [m]; '1m' is "
-                              "a case of a million particles; '3d:L' the 3D dam break at "
-                              "spacing L, '3d-1m' a 3D case of a million particles"),
-    threads: str = typer.Option("1,2", "--threads", help="thread counts to run"),
-    steps: int = typer.Option(40, "--steps", min=1, help="timed steps per size"),
-    warmup: int = typer.Option(3, "--warmup", min=1, help="untimed steps first"),
-    out: Path = typer.Option(Path("runs/bench"), "--out", "-o"),
+    sizes: Optional[str] = typer.Option(None, "--sizes", metavar="L,...",
+                                        help="particle spacings of the paper's dam break in m; "
+                                        "'1m' is a case of a million particles; '3d:L' the 3D "
+                                        "dam break at spacing L, '3d-1m' a 3D case of a million "
+                                        "particles (default: 0.025,0.0125,0.00625,0.003125,"
+                                        "0.0015625,1m; with --compare-mpsbasic 0.025,0.00625,"
+                                        "0.0015625)"),
+    threads: Optional[str] = typer.Option(None, "--threads", metavar="N,...",
+                                          help="thread counts to run (default: 1,2; with "
+                                          "--compare-mpsbasic 1, the only one it takes)"),
+    steps: int = typer.Option(40, "--steps", metavar="N", help="timed steps per size"),
+    warmup: int = typer.Option(3, "--warmup", metavar="N", help="untimed steps first"),
+    out: Path = typer.Option(Path("runs/bench"), "--out", "-o", metavar="DIR",
+                             help="directory for bench.json and bench.md"),
+    compare_mpsbasic: Optional[Path] = typer.Option(
+        None, "--compare-mpsbasic", metavar="PATH",
+        help="also time MPS-Basic on the same dam break, size by size, 1 thread: PATH is its "
+        "executable or a checkout to build (g++ -O2); adds the side-by-side table"),
+    repeat: int = typer.Option(1, "--repeat", metavar="N",
+                               help="with --compare-mpsbasic: run each side N times, "
+                               "alternating, and keep its fastest run"),
 ) -> None:
     """Time the solver per size and thread count; writes bench.json and bench.md."""
-    from .studies.bench import run_bench
+    from .studies.bench import DEFAULT_COMPARE_SIZES, DEFAULT_SIZES, run_bench, run_compare
 
+    comparing = compare_mpsbasic is not None
+    if sizes is None:
+        sizes = ",".join(DEFAULT_COMPARE_SIZES if comparing else DEFAULT_SIZES)
+    if threads is None:
+        threads = "1" if comparing else "1,2"
     size_list = [s.strip() for s in sizes.split(",") if s.strip()]
     try:
         thread_list = [int(t) for t in threads.split(",") if t.strip()]
@@ -288,6 +422,14 @@ def bench(
         _fail(f"--sizes/--threads: not a positive number ({err})", EXIT_BAD_INPUT)
     if not size_list or not thread_list or min(thread_list) < 1:
         _fail("--sizes and --threads need at least one positive value", EXIT_BAD_INPUT)
+    if min(steps, warmup, repeat) < 1:
+        _fail("--steps, --warmup and --repeat need a value of at least 1", EXIT_BAD_INPUT)
+    if comparing and thread_list != [1]:
+        # the MPS-Basic build is serial (no OpenMP), so only one thread compares like with like
+        _fail("--compare-mpsbasic: times 1 thread only (--threads 1)", EXIT_BAD_INPUT)
+    if comparing and not compare_mpsbasic.exists():
+        _fail(f"--compare-mpsbasic: {compare_mpsbasic}: no such file or directory",
+              EXIT_BAD_INPUT)
 
     def show(row):
         if "error" in row:
@@ -296,14 +438,59 @@ def bench(
         else:
             typer.echo(f"size {row['size']}, {row['threads']} thread(s): {row['particles']} "
                        f"particles, {row['ms_per_step']:.2f} ms/step")
+        other = row.get("mpsbasic")
+        if other is not None:
+            typer.echo(f"  MPS-Basic: failed: {other['error']}" if "error" in other else
+                       f"  MPS-Basic: {other['ms_per_step']:.2f} ms/step")
 
-    run_bench(out, size_list, thread_list, warmup=warmup, steps=steps, progress=show)
+    if comparing:
+        try:
+            run_compare(out, size_list, compare_mpsbasic, warmup=warmup, steps=steps,
+                        progress=show, repeat=repeat)
+        except CaseError as err:  # not MPS-Basic, its build failed, or a case it lacks
+            _fail(f"--compare-mpsbasic: {err}", EXIT_BAD_INPUT)
+    else:
+        run_bench(out, size_list, thread_list, warmup=warmup, steps=steps, progress=show)
     typer.echo((out / "bench.md").read_text())
 
 
 @app.command()
-def plot(run_dir: Path = typer.Argument(..., help="directory of a finished run")) -> None:
-    """Redraw the figures of a finished run from its frames.h5 and diagnostics.csv."""
+def docs(
+    only: Optional[str] = typer.Option(None, "--only", metavar="T1,T2",
+                                       help="targets to regenerate (default: all; with "
+                                       "--check: the cheap deterministic ones); see --list"),
+    check: bool = typer.Option(False, "--check", help="rerun and compare the docs' tables "
+                               "with a fresh run, timings excluded; exit 1 if any differ"),
+    list_: bool = typer.Option(False, "--list", help="list the targets, their commands and "
+                               "what they write, and stop"),
+    workers: int = typer.Option(1, "--workers", "-w", metavar="N", help=HELP_WORKERS),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", metavar="DIR",
+                                       help="write into DIR instead of the source tree"),
+    work: Optional[Path] = typer.Option(None, "--work", metavar="DIR",
+                                        help="keep the runs in DIR (a repeat only re-scores)"),
+) -> None:
+    """Regenerate every measured table and figure of the docs (run from a source checkout)."""
+    from .studies.docs import main as docs_main
+
+    _check_workers(workers)
+    argv = ["--workers", str(workers)]
+    argv += ["--only", only] if only else []
+    argv += ["--check"] if check else []
+    argv += ["--list"] if list_ else []
+    argv += ["--out", str(out)] if out is not None else []
+    argv += ["--work", str(work)] if work is not None else []
+    try:
+        code = docs_main(argv)
+    except RunInterrupted as err:
+        _stopped(str(err))
+    if code:
+        raise typer.Exit(code)
+
+
+@app.command()
+def plot(run_dir: Path = typer.Argument(..., metavar="RUN_DIR",
+                                        help="directory of a finished run")) -> None:
+    """Redraw the figures of a finished run from its frames (frames.h5 or the VTU series)."""
     from .plotting import plot_run
 
     try:
@@ -333,8 +520,11 @@ def cases() -> None:
 
 @app.command()
 def show(
-    case: str = typer.Argument(..., help="built-in case name or case file"),
-    set_: Optional[List[str]] = typer.Option(None, "--set", "-s", metavar="KEY=VALUE"),
+    case: str = typer.Argument(..., metavar="CASE", help="built-in case name or case file"),
+    set_: Optional[List[str]] = typer.Option(None, "--set", "-s", metavar="KEY=VALUE",
+                                             help="override a case value"),
+    preset: Optional[str] = typer.Option(None, "--preset", "-p", metavar="NAME",
+                                         help=HELP_PRESET),
     out: Optional[Path] = typer.Option(None, "--out", "-o", metavar="FILE.png",
                                        help="draw the initial particles (and the paths of "
                                        "moving walls) to a .png, .pdf or .svg instead"),
@@ -347,8 +537,9 @@ def show(
     """
     from .config import load_case
 
+    notes: list[str] = []
     try:
-        cfg = load_case(case, _overrides(set_ or []))
+        cfg = load_case(case, _overrides(set_ or []), preset=preset, notes=notes)
         if out is not None:
             from .casetools import body_counts, draw_case, figure_format
             from .geometry import build_geometry
@@ -360,6 +551,7 @@ def show(
         _fail(str(err), EXIT_BAD_INPUT)
     except OSError as err:
         _fail(f"{out}: cannot write: {err.strerror or err}", EXIT_BAD_INPUT)
+    _warn(notes)
     if out is None:
         typer.echo(cfg.to_toml())
         d = cfg.derived()
@@ -374,7 +566,7 @@ def show(
 
 @app.command()
 def new(
-    name: str = typer.Argument(..., help="the new case: writes NAME.toml (or NAME if it ends "
+    name: str = typer.Argument(..., metavar="NAME", help="the new case: writes NAME.toml (or NAME if it ends "
                                "in .toml) in the current directory"),
     from_: str = typer.Option(..., "--from", metavar="CASE",
                               help="built-in case name or case file to copy"),
@@ -400,11 +592,12 @@ def new(
 
 @app.command()
 def export(
-    case: str = typer.Argument(..., help="built-in case name or case file"),
-    out: Path = typer.Option(..., "--out", "-o", help="particle file to write"),
+    case: str = typer.Argument(..., metavar="CASE", help="built-in case name or case file"),
+    out: Path = typer.Option(..., "--out", "-o", metavar="FILE", help="particle file to write"),
     format_: Optional[str] = typer.Option(None, "--format", metavar="prof|csv|vtu",
-                                          help="file format [default: from the suffix]"),
-    set_: Optional[List[str]] = typer.Option(None, "--set", "-s", metavar="KEY=VALUE"),
+                                          help="file format (default: from the suffix)"),
+    set_: Optional[List[str]] = typer.Option(None, "--set", "-s", metavar="KEY=VALUE",
+                                             help="override a case value"),
 ) -> None:
     """Write the initial particles of a case as MPS-Basic .prof, CSV or VTU."""
     from .casetools import export_case, export_format, kind_counts
@@ -423,20 +616,25 @@ def export(
 
 @app.command("import")
 def import_(
-    file: Path = typer.Argument(..., help="particle file: .prof, .csv, .vtu or frames.h5"),
-    out: Path = typer.Option(..., "--out", "-o", help="case file to write (.toml)"),
+    file: Path = typer.Argument(..., metavar="FILE",
+                                help="particle file: .prof, .csv, .vtu or frames.h5"),
+    out: Path = typer.Option(..., "--out", "-o", metavar="FILE.toml",
+                             help="case file to write"),
     spacing: Optional[float] = typer.Option(None, "--spacing", metavar="L",
-                                            help="particle spacing l0 [m] [default: the "
-                                            "median nearest-neighbour distance]"),
-    step: Optional[int] = typer.Option(None, "--step", metavar="N", min=0,
+                                            help="particle spacing l0 in m (default: the "
+                                            "median nearest-neighbour distance)"),
+    step: Optional[int] = typer.Option(None, "--step", metavar="N",
                                        help="frame (step number) of a frames.h5"),
-    name: Optional[str] = typer.Option(None, "--name", help="case name [default: the stem "
-                                       "of --out]"),
+    name: Optional[str] = typer.Option(None, "--name", metavar="NAME",
+                                       help="case name (default: the stem "
+                                       "of --out)"),
     force: bool = typer.Option(False, "--force", "-f", help="overwrite an existing file"),
 ) -> None:
     """Write a case file around a particle file (one `particles` body, default physics)."""
     from .casetools import import_particles
 
+    if step is not None and step < 0:
+        _fail(f"--step {step}: expected a step number >= 0", EXIT_BAD_INPUT)
     try:
         result = import_particles(file, out, spacing=spacing, step=step, name=name,
                                   force=force)
@@ -457,7 +655,7 @@ def main() -> None:
         typer.echo(f"mpsflow: error: {err}", err=True)
         sys.exit(EXIT_SIMULATION_FAILED if isinstance(err, SimulationError) else EXIT_BAD_INPUT)
     except KeyboardInterrupt:
-        typer.echo("mpsflow: interrupted", err=True)
+        typer.echo("mpsflow: stopped (SIGINT)", err=True)
         sys.exit(EXIT_INTERRUPTED)
 
 

@@ -247,6 +247,15 @@ class OutputSettings(_Section):
     checkpoint_minutes: NonNegativeFloat = Field(
         10.0, description="wall-clock minutes between checkpoints (0: off)")
 
+    @model_validator(mode="after")
+    def _figures_need_frames(self) -> "OutputSettings":
+        # The figures are drawn from the frames (frames.h5 or the VTU series): without either
+        # they would silently not be drawn.
+        if self.figures and not (self.hdf5 or self.vtu):
+            raise ValueError("figures = true needs frames to draw from: set hdf5 = true or "
+                             "vtu = true, or figures = false")
+        return self
+
 
 Point = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]],
                   Field(min_length=2, max_length=3)]
@@ -534,6 +543,61 @@ def derive_constants(case: CaseConfig) -> DerivedConstants:
 _UNION_TAGS = set(SHAPE_NAMES) | set(LAW_NAMES)
 
 
+def _model_fields_at(loc: tuple) -> list[str]:
+    """The keys allowed at ``loc`` (a pydantic error location without its last part), found by
+    walking the case model's annotations; [] where the walk cannot follow (for hints only)."""
+    import typing
+
+    def unwrap(tp):
+        while True:
+            origin = typing.get_origin(tp)
+            if origin is Annotated:
+                tp = typing.get_args(tp)[0]
+            elif origin is Union and len([a for a in typing.get_args(tp)
+                                          if a is not type(None)]) == 1:
+                tp = next(a for a in typing.get_args(tp) if a is not type(None))
+            else:
+                return tp
+
+    node: Any = CaseConfig
+    parts = list(loc)
+    while parts:
+        node = unwrap(node)
+        origin = typing.get_origin(node)
+        part = parts.pop(0)
+        if isinstance(node, type) and issubclass(node, BaseModel):
+            field = node.model_fields.get(str(part))
+            if field is None:
+                return []
+            node = field.annotation
+        elif origin in (dict, list):
+            node = typing.get_args(node)[-1]
+        elif origin is Union:  # a discriminated union: the part is the tag
+            members = [m for m in typing.get_args(node) if isinstance(m, type)
+                       and issubclass(m, BaseModel)]
+            tagged = [m for m in members if any(
+                str(part) in typing.get_args(unwrap(f.annotation))
+                for f in m.model_fields.values()
+                if typing.get_origin(unwrap(f.annotation)) is Literal)]
+            if not tagged:
+                return []
+            node = tagged[0]
+        else:
+            return []
+    node = unwrap(node)
+    if isinstance(node, type) and issubclass(node, BaseModel):
+        return list(node.model_fields)
+    return []
+
+
+def did_you_mean(word: str, choices) -> str:
+    """' (did you mean 'time'?)' for the closest choice, or ''."""
+    import difflib
+
+    close = difflib.get_close_matches(str(word), [str(c) for c in choices], n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
 def format_validation_error(err: ValidationError, source: str) -> str:
     first = err.errors()[0]
     # Drop pydantic's discriminator tags such as 'dam-break' from the location.
@@ -544,9 +608,14 @@ def format_validation_error(err: ValidationError, source: str) -> str:
     msg = first["msg"]
     if msg.startswith("Value error, "):
         msg = msg[len("Value error, "):]
-    if first["type"] == "extra_forbidden":
-        msg = "unknown key"
     given = first.get("input")
+    if first["type"] == "extra_forbidden":
+        word = first["loc"][-1]
+        hint = did_you_mean(word, _model_fields_at(tuple(first["loc"][:-1])))
+        if len(first["loc"]) == 1 and isinstance(given, dict):
+            # A misspelt section reads the same in a case file and in --set.
+            return f"{source}: unknown section {word!r}{hint}"
+        msg = "unknown key" + hint
     shown = ""
     if first["type"] not in ("extra_forbidden", "missing") and not isinstance(given, dict):
         shown = f" (got {given!r})"
@@ -596,10 +665,54 @@ def load_case_data(spec: str | Path) -> tuple[dict[str, Any], str]:
     return _read_toml_text(text, str(path)), str(path)
 
 
-def load_case(spec: str | Path, overrides: dict[str, Any] | None = None) -> CaseConfig:
-    """Load and validate a case (built-in name or file), applying ``--set`` style overrides."""
+def apply_preset(data: dict[str, Any], preset: str) -> None:
+    """``--preset NAME``: replace the case's scheme table by the preset alone, and set the radii
+    the preset names (textbook: the Laplacian radius 3.1 l0, as in mps.c)."""
+    if preset not in PRESETS:
+        raise CaseError(f"--preset {preset}: unknown preset{did_you_mean(preset, PRESETS)} "
+                        f"(available: {', '.join(PRESETS)})")
+    data["scheme"] = {"preset": preset}
+    if PRESETS[preset]["radii"]:
+        radii = data.get("radii")
+        radii = dict(radii) if isinstance(radii, dict) else {}
+        radii.update(PRESETS[preset]["radii"])
+        data["radii"] = radii
+
+
+def preset_shadowing(data: dict[str, Any], overrides: dict[str, Any]) -> list[str]:
+    """Warnings for ``--set scheme.preset=NAME`` on a case whose own scheme keys (or radii the
+    preset names) keep other values: the run is then not the preset's scheme."""
+    preset = overrides.get("scheme.preset")
+    if not isinstance(preset, str) or preset not in PRESETS:
+        return []
+    scheme = data.get("scheme") if isinstance(data.get("scheme"), dict) else {}
+    wanted = PRESETS[preset]
+    shadowed = [f"scheme.{k}" for k, v in scheme.items()
+                if k != "preset" and f"scheme.{k}" not in overrides
+                and wanted["scheme"].get(k) != v]
+    radii = data.get("radii") if isinstance(data.get("radii"), dict) else {}
+    shadowed += [f"radii.{k}" for k, v in wanted["radii"].items()
+                 if k in radii and radii[k] != v and f"radii.{k}" not in overrides]
+    if not shadowed:
+        return []
+    return [f"--set scheme.preset={preset}: the case's {', '.join(shadowed)} override the "
+            f"preset, so this run is not the {preset} scheme; --preset {preset} takes the "
+            "preset whole"]
+
+
+def load_case(spec: str | Path, overrides: dict[str, Any] | None = None,
+              preset: str | None = None, notes: list[str] | None = None) -> CaseConfig:
+    """Load and validate a case (built-in name or file), applying ``--set`` style overrides.
+
+    ``preset`` replaces the case's scheme table first (``--preset``); the overrides apply after
+    it. Warnings a user should see (a preset shadowed by the case's keys) go to ``notes``.
+    """
     data, source = load_case_data(spec)
+    if preset is not None:
+        apply_preset(data, preset)
     if overrides:
+        if notes is not None:
+            notes.extend(preset_shadowing(data, overrides))
         apply_overrides(data, overrides, source="--set")
     if source in builtin_cases():  # files named by a built-in case lie beside it
         base = Path(str(resources.files("mpsflow") / "cases"))
@@ -624,16 +737,29 @@ def parse_assignment(text: str) -> tuple[str, Any]:
 
 
 _SECTIONS = {name for name in CaseConfig.model_fields if name not in ("name", "dim")}
+# ``re`` stands for the three radii at once, in --set as in a sweep's --grid.
+RADIUS_KEYS = ("radii.number_density", "radii.gradient", "radii.laplacian")
+
+
+def expand_key(key: str) -> tuple[str, ...]:
+    """The case keys one command-line key sets: ``re`` is every radius."""
+    return RADIUS_KEYS if key == "re" else (key,)
 
 
 def apply_overrides(data: dict[str, Any], overrides: dict[str, Any], source: str = "--set") -> None:
     """Set dotted keys (``time.dt``) in a raw case dictionary, rejecting unknown sections."""
+    expanded = {}
     for key, value in overrides.items():
+        for case_key in expand_key(key):
+            expanded[case_key] = value
+    for key, value in expanded.items():
         parts = key.split(".")
         if len(parts) == 1 and parts[0] not in CaseConfig.model_fields:
-            raise CaseError(f"{source}: {key}: unknown key")
+            hint = did_you_mean(key, [*CaseConfig.model_fields, "re"])
+            raise CaseError(f"{source}: {key}: unknown key{hint}")
         if len(parts) > 1 and parts[0] not in _SECTIONS:
-            raise CaseError(f"{source}: {key}: unknown section {parts[0]!r}")
+            hint = did_you_mean(parts[0], _SECTIONS)
+            raise CaseError(f"{source}: {key}: unknown section {parts[0]!r}{hint}")
         node = data
         for part in parts[:-1]:
             child = node.setdefault(part, {})

@@ -21,10 +21,10 @@ from pathlib import Path
 import numba as nb
 import numpy as np
 
-from .operators import FLUID, WALL, squared_distance, weight
+from .operators import FLUID, WALL, kernel, squared_distance, weight
 
 
-@nb.njit(cache=True, parallel=True)
+@kernel
 def fluid_neighbour_count(pos, kind, indptr, indices, re, out):
     n = pos.shape[0]
     for i in nb.prange(n):

@@ -17,6 +17,8 @@ import numba as nb
 import numpy as np
 
 from .errors import SimulationError
+from . import operators as _ops
+from .operators import kernel
 
 # Neighbour indices are unsigned 32-bit: half the memory of int64, and Numba skips the
 # negative-index wraparound test on every pos[j] access (a sparse gather runs about twice as
@@ -27,9 +29,18 @@ INDEX = np.uint32
 # not make the grid allocate gigabytes.
 _MAX_CELLS_PER_PARTICLE = 256
 
+PARALLEL = False  # each variant of a kernel sees its own value (see operators.Kernel)
+
+
+_OFFSETS: dict[int, np.ndarray] = {}
+
 
 def _cell_offsets(dim: int) -> np.ndarray:
-    return np.array(list(itertools.product((-1, 0, 1), repeat=dim)), dtype=np.int64)
+    got = _OFFSETS.get(dim)  # built once per dimension: a small run rebuilds its list often
+    if got is None:
+        got = _OFFSETS[dim] = np.array(list(itertools.product((-1, 0, 1), repeat=dim)),
+                                       dtype=np.int64)
+    return got
 
 
 @nb.njit(cache=True)
@@ -61,7 +72,54 @@ def _bin_particles(pos, origin, inv_h, dims):
     return cell, start, order
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, inline="always")
+def _offset_cell(ci, offsets, o, dims):
+    """Flat index of the cell at offset row ``o`` from cell ``ci``, or -1 off the grid."""
+    c = 0
+    for k in range(ci.shape[0]):
+        ck = ci[k] + offsets[o, k]
+        if ck < 0 or ck >= dims[k]:
+            return -1
+        c = c * dims[k] + ck
+    return c
+
+
+@nb.njit(cache=True, inline="always")
+def _pairs_in_cell(pos, i, c, start, order, r2, out, m, write):
+    """Append to ``out`` from ``m`` (when ``write``) the particles of cell ``c`` closer than
+    sqrt(r2) to particle i; returns how many there were."""
+    d = pos.shape[1]
+    found = 0
+    for s in range(start[c], start[c + 1]):
+        j = order[s]
+        if j == i:
+            continue
+        dist2 = 0.0
+        for k in range(d):
+            diff = pos[j, k] - pos[i, k]
+            dist2 += diff * diff
+        if dist2 < r2:
+            if write:
+                out[m + found] = j
+            found += 1
+    return found
+
+
+@nb.njit(cache=True, inline="always")
+def _sort_run(values, lo, hi):
+    """Insertion sort of values[lo:hi]. The run is 3^d ascending pieces (each cell's particles
+    are in index order) of a few tens of entries; Numba's quicksort would add a second to the
+    first run's compile time."""
+    for a in range(lo + 1, hi):
+        v = values[a]
+        b = a - 1
+        while b >= lo and values[b] > v:
+            values[b + 1] = values[b]
+            b -= 1
+        values[b + 1] = v
+
+
+@kernel
 def _scan_pairs(pos, origin, inv_h, dims, start, order, offsets, r2, fill, indptr, indices):
     """Scan the 3^d cells around each particle. With ``fill`` False, return the number of
     neighbours per particle; with ``fill`` True, write them into ``indices`` at ``indptr``."""
@@ -75,48 +133,84 @@ def _scan_pairs(pos, origin, inv_h, dims, start, order, offsets, r2, fill, indpt
         m = indptr[i] if fill else 0
         found = 0
         for o in range(offsets.shape[0]):
-            c = 0
-            valid = True
-            for k in range(d):
-                ck = ci[k] + offsets[o, k]
-                if ck < 0 or ck >= dims[k]:
-                    valid = False
-                    break
-                c = c * dims[k] + ck
-            if not valid:
-                continue
-            for s in range(start[c], start[c + 1]):
-                j = order[s]
-                if j == i:
-                    continue
-                dist2 = 0.0
-                for k in range(d):
-                    diff = pos[j, k] - pos[i, k]
-                    dist2 += diff * diff
-                if dist2 < r2:
-                    if fill:
-                        indices[m + found] = j
-                    found += 1
+            c = _offset_cell(ci, offsets, o, dims)
+            if c >= 0:
+                found += _pairs_in_cell(pos, i, c, start, order, r2, indices, m + found, fill)
         counts[i] = found
         if fill:
             # Ascending neighbour indices: the PPE rows come out in canonical CSR order and
             # every sum over neighbours has an order independent of the cell layout.
-            indices[indptr[i]:indptr[i] + found].sort()
+            _sort_run(indices, indptr[i], indptr[i] + found)
     return counts
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True)
+def _scan_pairs_once(pos, origin, inv_h, dims, start, order, offsets, r2):
+    """The one-thread form of the two passes of :func:`_scan_pairs`: one pass writing the
+    neighbours into an array sized by a bound (the particles of the 3^d cells of each cell,
+    summed), then trimmed. The distances are computed once instead of twice; the list is the
+    same, element for element."""
+    n, d = pos.shape
+    ncell = start.shape[0] - 1
+    ci = np.empty(d, dtype=np.int64)
+    bound = 0
+    for c in range(ncell):  # candidates of every particle of cell c
+        occupied = start[c + 1] - start[c]
+        if occupied == 0:
+            continue
+        rest = c
+        for k in range(d - 1, -1, -1):
+            ci[k] = rest % dims[k]
+            rest //= dims[k]
+        around = 0
+        for o in range(offsets.shape[0]):
+            cc = _offset_cell(ci, offsets, o, dims)
+            if cc >= 0:
+                around += start[cc + 1] - start[cc]
+        bound += occupied * around
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    work = np.empty(bound, dtype=np.uint32)
+    m = 0
+    for i in range(n):
+        for k in range(d):
+            ck = int((pos[i, k] - origin[k]) * inv_h)
+            ci[k] = min(ck, dims[k] - 1)
+        first = m
+        for o in range(offsets.shape[0]):
+            c = _offset_cell(ci, offsets, o, dims)
+            if c >= 0:
+                m += _pairs_in_cell(pos, i, c, start, order, r2, work, m, True)
+        _sort_run(work, first, m)  # ascending, as _scan_pairs
+        indptr[i + 1] = m
+    indices = np.empty(m, dtype=np.uint32)
+    for a in range(m):
+        indices[a] = work[a]
+    return indptr, indices
+
+
+@kernel
 def max_displacement(pos, ref):
     """Largest distance any particle has moved from ``ref``."""
     n, d = pos.shape
-    worst = np.zeros(n)
-    for i in nb.prange(n):
-        s = 0.0
-        for k in range(d):
-            diff = pos[i, k] - ref[i, k]
-            s += diff * diff
-        worst[i] = s
-    return np.sqrt(worst.max()) if n > 0 else 0.0
+    best = 0.0
+    if PARALLEL:
+        worst = np.empty(n)
+        for i in nb.prange(n):
+            s = 0.0
+            for k in range(d):
+                diff = pos[i, k] - ref[i, k]
+                s += diff * diff
+            worst[i] = s
+        for i in range(n):  # a loop, not worst.max(): less code to compile
+            best = max(best, worst[i])
+    else:  # one pass, no temporary
+        for i in range(n):
+            s = 0.0
+            for k in range(d):
+                diff = pos[i, k] - ref[i, k]
+                s += diff * diff
+            best = max(best, s)
+    return np.sqrt(best)
 
 
 @dataclass
@@ -151,6 +245,9 @@ def build_neighbor_list(pos: np.ndarray, search_radius: float) -> NeighborList:
     offsets = _cell_offsets(dim)
     inv_h = 1.0 / h
     _, start, order = _bin_particles(pos, lo, inv_h, dims)
+    if _ops._thread_count() == 1:
+        indptr, indices = _scan_pairs_once(pos, lo, inv_h, dims, start, order, offsets, h * h)
+        return NeighborList(indptr, indices, search_radius)
     indptr = np.zeros(n + 1, dtype=np.int64)
     indices = np.empty(0, dtype=INDEX)
     counts = _scan_pairs(pos, lo, inv_h, dims, start, order, offsets, h * h, False, indptr,

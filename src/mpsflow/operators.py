@@ -8,10 +8,103 @@ and applies its own radius ``re``. Particle kinds follow :mod:`mpsflow.particles
 
 from __future__ import annotations
 
+import functools
+import types
+
 import numba as nb
 import numpy as np
 
 FLUID, WALL, DUMMY = 0, 1, 2
+
+
+def _current_threads() -> int:
+    """Numba's thread count for the calling thread. The first call starts the threading layer
+    through the public API; later calls read the count directly (0.4 us instead of 1.1 us:
+    a kernel call of a small run costs a few microseconds, so this is a measurable share)."""
+    global _thread_count
+    nb.get_num_threads()
+    try:
+        from numba.np.ufunc.parallel import _get_num_threads as raw
+        raw()
+    except Exception:  # a Numba without it: the public call
+        raw = nb.get_num_threads
+    _thread_count = raw
+    return raw()
+
+
+_thread_count = _current_threads
+
+
+class Kernel:
+    """A kernel with a serial and a parallel variant, each compiled (and cached) on first use.
+
+    Why: compiling with ``parallel=True`` takes several times longer than a serial compile
+    (about 1 s against 0.2 s per kernel here), and small runs use one thread, where the
+    parallel code only adds the start of a thread team to every call. With one variant per
+    thread mode a one-thread run compiles only serial code, and a multi-threaded run only
+    parallel code. Calling the kernel picks the variant by the current Numba thread count.
+
+    Both variants come from the same Python function (``prange`` is ``range`` in the serial
+    one), so they give identical results: each kernel writes per-particle or per-block results
+    whose order of summation does not depend on the thread count. A variant's globals resolve
+    other :class:`Kernel` objects to their variant of the same mode, so a compiled caller
+    (``@kernel`` too) calls serial code from its serial variant; a module constant
+    ``PARALLEL`` is True in the parallel variant only."""
+
+    def __init__(self, py_func, options):
+        self.py_func = py_func
+        self.options = options
+        self._variants = {}
+        functools.update_wrapper(self, py_func)
+
+    def variant(self, parallel: bool):
+        d = self._variants.get(parallel)
+        if d is None:
+            f = self.py_func
+            g = dict(f.__globals__)  # snapshot at first use: the module is loaded by then
+            for name in f.__code__.co_names:
+                v = g.get(name)
+                if isinstance(v, Kernel):
+                    g[name] = v.variant(parallel)
+            g["PARALLEL"] = parallel
+            fn = types.FunctionType(f.__code__, g, f.__name__, f.__defaults__, f.__closure__)
+            # Distinct names: Numba's cache index is keyed by qualified name and bytecode,
+            # not by the compile options, so the two variants need their own cache files.
+            fn.__qualname__ = f"{f.__qualname__}_{'parallel' if parallel else 'serial'}"
+            fn.__module__ = f.__module__
+            fn.__doc__ = f.__doc__
+            # Only a function with its own prange loops is compiled with parallel=True; a
+            # caller's parallel variant is plain code calling parallel callees (Numba would
+            # warn that it found nothing to parallelise, and compile it more slowly).
+            own = parallel and "prange" in f.__code__.co_names
+            d = nb.njit(cache=True, parallel=own, **self.options)(fn)
+            self._variants[parallel] = d
+        return d
+
+    @property
+    def serial(self):
+        return self.variant(False)
+
+    @property
+    def parallel(self):
+        return self.variant(True)
+
+    def __call__(self, *args):
+        # The variant dictionary is read directly: this runs for every kernel call.
+        d = self._variants.get(_thread_count() > 1)
+        if d is None:
+            d = self.variant(_thread_count() > 1)
+        return d(*args)
+
+
+def kernel(fn=None, **options):
+    """Decorator: a :class:`Kernel` (serial and parallel variants, both ``cache=True``)."""
+    if fn is None:
+        return lambda f: Kernel(f, options)
+    return Kernel(fn, options)
+
+
+PARALLEL = False  # the variants see their own value (see Kernel)
 
 
 @nb.njit(cache=True, inline="always")
@@ -32,7 +125,7 @@ def weight(r, re):
     return re / r - 1.0
 
 
-@nb.njit(cache=True, parallel=True)
+@kernel
 def number_density(pos, indptr, indices, re, out):
     """Eq. (5): n_i = sum_j w(|r_j - r_i|) over all neighbours (fluid, wall and dummy)."""
     n, d = pos.shape
@@ -45,7 +138,7 @@ def number_density(pos, indptr, indices, re, out):
         out[i] = s
 
 
-@nb.njit(cache=True, parallel=True)
+@kernel
 def number_density_and_count(pos, indptr, indices, re, density, count):
     """Eq. (5) and the number of neighbours closer than re, in one pass over the pairs."""
     n, d = pos.shape
@@ -62,7 +155,7 @@ def number_density_and_count(pos, indptr, indices, re, density, count):
         count[i] = c
 
 
-@nb.njit(cache=True, parallel=True)
+@kernel
 def laplacian_scalar(pos, phi, indptr, indices, re, n0, lam, out):
     """Eq. (7): 2d/(n0 lambda) sum_j (phi_j - phi_i) w_ij, over all neighbours."""
     n, d = pos.shape
@@ -76,7 +169,7 @@ def laplacian_scalar(pos, phi, indptr, indices, re, n0, lam, out):
         out[i] = coef * s
 
 
-@nb.njit(cache=True, parallel=True)
+@kernel
 def gradient_scalar(pos, phi, indptr, indices, re, n0, out):
     """Eq. (6): d/n0 sum_j (phi_j - phi_i)/r_ij^2 (r_j - r_i) w_ij, over all neighbours."""
     n, d = pos.shape
@@ -95,7 +188,7 @@ def gradient_scalar(pos, phi, indptr, indices, re, n0, out):
                 out[i, k] += coef * f * (pos[j, k] - pos[i, k])
 
 
-@nb.njit(cache=True, parallel=True)
+@kernel
 def viscous_gravity_acceleration(pos, vel, kind, indptr, indices, re, n0, lam, nu, gravity,
                                  out):
     """Explicit forces of the fluid: g + nu * Laplacian(u) (eq. 7 applied to each component).
@@ -123,7 +216,7 @@ def viscous_gravity_acceleration(pos, vel, kind, indptr, indices, re, n0, lam, n
             out[i, k] += gravity[k]
 
 
-@nb.njit(cache=True, parallel=True)
+@kernel
 def explicit_move(pos, vel, acc, kind, dt):
     """Symplectic Euler for the fluid: u* = u + dt a, r* = r + dt u*."""
     n, d = pos.shape
@@ -135,7 +228,7 @@ def explicit_move(pos, vel, acc, kind, dt):
             pos[i, k] += dt * vel[i, k]
 
 
-@nb.njit(cache=True, parallel=True)
+@kernel
 def collide(pos, vel, kind, indptr, indices, distance, restitution, dt):
     """Koshizuka's collision model (mps.c ``collision``; mps-notes section 1.5).
 
@@ -174,7 +267,7 @@ def collide(pos, vel, kind, indptr, indices, distance, restitution, dt):
     return hits
 
 
-@nb.njit(cache=True, parallel=True)
+@kernel
 def minimum_neighbour_pressure(pos, pressure, kind, indptr, indices, re, out):
     """P-hat_i = min(P_i, min_j P_j) over non-dummy neighbours within re (Koshizuka 1998)."""
     n, d = pos.shape
@@ -190,7 +283,7 @@ def minimum_neighbour_pressure(pos, pressure, kind, indptr, indices, re, out):
         out[i] = lo
 
 
-@nb.njit(cache=True, parallel=True)
+@kernel
 def _pair_pressure_gradient(pos, pressure, reference, kind, indptr, indices, re, n0, symmetric,
                             own_minimum, out):
     """d/n0 sum_j c_ij (r_j - r_i) w_ij / r_ij^2 over non-dummy neighbours of fluid particles,
@@ -229,7 +322,7 @@ def _pair_pressure_gradient(pos, pressure, reference, kind, indptr, indices, re,
                 out[i, k] += f * (pos[j, k] - pos[i, k])
 
 
-@nb.njit(cache=True)
+@kernel
 def pressure_gradient(pos, pressure, reference, kind, indptr, indices, re, n0, out):
     """Eq. (6) on the pressure for fluid particles: d/n0 sum_j (P_j - P_ref,i)/r^2 r_ij w_ij.
 
@@ -240,7 +333,7 @@ def pressure_gradient(pos, pressure, reference, kind, indptr, indices, re, n0, o
                             False, out)
 
 
-@nb.njit(cache=True)
+@kernel
 def minimum_pressure_gradient(pos, pressure, kind, indptr, indices, re, n0, out):
     """Eq. (6) with P-hat_i as reference (Koshizuka et al. 1998), P-hat found in the same
     kernel: the same values as ``pressure_gradient`` with ``minimum_neighbour_pressure``."""
@@ -248,7 +341,7 @@ def minimum_pressure_gradient(pos, pressure, kind, indptr, indices, re, n0, out)
                             True, out)
 
 
-@nb.njit(cache=True)
+@kernel
 def cmps_pressure_gradient(pos, pressure, p_hat, kind, indptr, indices, re, n0, out):
     """CMPS gradient (Khayyer & Gotoh 2008): d/n0 sum_j [(P_i + P_j) - (P-hat_i + P-hat_j)]
     r_ij w_ij / r_ij^2; antisymmetric pair terms conserve linear momentum among fluid pairs."""
@@ -256,7 +349,7 @@ def cmps_pressure_gradient(pos, pressure, p_hat, kind, indptr, indices, re, n0, 
                             out)
 
 
-@nb.njit(cache=True, parallel=True)
+@kernel
 def pressure_correction(pos, vel, grad, kind, dt, rho):
     """u = u* - dt/rho grad P,  r = r* - dt^2/rho grad P (fluid only)."""
     n, d = pos.shape
@@ -269,7 +362,7 @@ def pressure_correction(pos, vel, grad, kind, dt, rho):
             pos[i, k] += dt * dt * a
 
 
-@nb.njit(cache=True, parallel=True)
+@kernel
 def velocity_divergence(pos, vel, indptr, indices, re, n0, out):
     """<div u>_i = d/n0 sum_j (u_j - u_i).(r_j - r_i)/r_ij^2 w_ij (mps-notes 1.3).
 
@@ -292,7 +385,7 @@ def velocity_divergence(pos, vel, indptr, indices, re, n0, out):
         out[i] = coef * s
 
 
-@nb.njit(cache=True, parallel=True)
+@kernel
 def number_density_rate(pos, vel, indptr, indices, re, out):
     """Analytic Dn_i/Dt = -sum_j re/r_ij^3 (r_j - r_i).(u_j - u_i) for w = re/r - 1
     (Khayyer & Gotoh 2009, HS source; mps-notes 3.6). Positive when particles approach."""
@@ -311,7 +404,7 @@ def number_density_rate(pos, vel, indptr, indices, re, out):
         out[i] = s
 
 
-@nb.njit(cache=True, parallel=True)
+@kernel
 def centroid_deviation(pos, indptr, indices, re, out):
     """|sigma_i| with sigma_i = sum_j w_ij (r_j - r_i) / sum_j w_ij (Tsukamoto et al. 2016, NPCD)."""
     n, d = pos.shape
@@ -333,7 +426,7 @@ def centroid_deviation(pos, indptr, indices, re, out):
         out[i] = np.sqrt(s)
 
 
-@nb.njit(cache=True, parallel=True)
+@kernel
 def corrected_pressure_gradient(pos, pressure, reference, kind, indptr, indices, re, n0, out):
     """Gradient with the corrective matrix (GC; Khayyer & Gotoh 2011, mps-notes 3.6):
     C_i = [1/n0 sum_j w_ij r_ij (x) r_ij / r_ij^2]^-1, grad P_i = 1/n0 sum_j

@@ -7,6 +7,7 @@ Writers follow one small protocol: ``open(sim)`` once, ``frame(sim)`` at every o
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -19,6 +20,23 @@ import numpy as np
 
 from .diagnostics import COLUMNS
 from .particles import Particles
+
+@contextlib.contextmanager
+def atomic_target(path: Path, suffix: str = ".tmp"):
+    """Yield a temporary name beside ``path``; rename it over ``path`` when the block completes,
+    delete it when the block fails (a full disk must not leave a torn or empty file behind)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + suffix)
+    try:
+        yield tmp
+    except BaseException:
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        raise
+    os.replace(tmp, path)
+
 
 FRAME_FIELDS = ("velocity", "pressure_raw", "pressure", "number_density", "surface", "kind")
 
@@ -60,9 +78,8 @@ class VTUWriter:
                         "pressure": f["pressure"], "number_density": f["number_density"],
                         "surface": f["surface"].astype(np.int32),
                         "kind": f["kind"].astype(np.int32), "id": f["id"].astype(np.int64)})
-        tmp = self.directory / (name + ".tmp.vtu")
-        meshio.write(tmp, mesh, file_format="vtu", binary=True)
-        tmp.replace(self.directory / name)
+        with atomic_target(self.directory / name, ".tmp.vtu") as tmp:
+            meshio.write(tmp, mesh, file_format="vtu", binary=True)
         self.entries.append((sim.time, name))
         self._write_pvd()
 
@@ -73,9 +90,8 @@ class VTUWriter:
         for t, name in self.entries:
             lines.append(f'    <DataSet timestep="{t:.9g}" group="" part="0" file={quoteattr(name)}/>')
         lines += ["  </Collection>", "</VTKFile>", ""]
-        tmp = self.directory / "frames.pvd.tmp"
-        tmp.write_text("\n".join(lines))
-        tmp.replace(self.directory / "frames.pvd")
+        with atomic_target(self.directory / "frames.pvd") as tmp:
+            tmp.write_text("\n".join(lines))
 
     def close(self, sim) -> None:
         pass
@@ -126,14 +142,12 @@ class HDF5Writer:
     def frame(self, sim) -> None:
         fields = frame_fields(sim.particles)
         name = f"frames/frame_{sim.step_index:07d}.h5"
-        tmp = self.directory / (name + ".tmp")
-        with h5py.File(tmp, "w") as f:
+        with atomic_target(self.directory / name) as tmp, h5py.File(tmp, "w") as f:
             f.attrs["time"] = sim.time
             f.attrs["step"] = sim.step_index
             for field, dtype in self.FIELDS:
                 f.create_dataset(field, data=fields[field].astype(dtype), compression="gzip",
                                  compression_opts=1)
-        os.replace(tmp, self.directory / name)
         self.frames = [fr for fr in self.frames if fr[1] != sim.step_index]
         self.frames.append((sim.time, sim.step_index, name))
         if len(self.frames) == 1:
@@ -147,8 +161,7 @@ class HDF5Writer:
     def _write_master(self) -> None:
         st = self._static
         n, d = st["n"], st["dim"]
-        tmp = self.directory / "frames.h5.tmp"
-        with h5py.File(tmp, "w") as f:
+        with atomic_target(self.path) as tmp, h5py.File(tmp, "w") as f:
             f.attrs["case"] = st["case"]
             f.attrs["dim"] = d
             f.attrs["spacing"] = st["spacing"]
@@ -162,7 +175,6 @@ class HDF5Writer:
                 for k, (_, _, name) in enumerate(self.frames):
                     layout[k] = h5py.VirtualSource(name, field, shape=shape)
                 f.create_virtual_dataset(field, layout, fillvalue=np.nan if dtype == "f8" else 0)
-        os.replace(tmp, self.path)
 
     def close(self, sim) -> None:
         self.sync()
@@ -250,6 +262,5 @@ def read_diagnostics(directory: Path) -> dict[str, np.ndarray]:
 
 
 def write_json(path: Path, data: dict) -> None:
-    tmp = Path(str(path) + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
-    tmp.replace(path)
+    with atomic_target(Path(path)) as tmp:
+        tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")

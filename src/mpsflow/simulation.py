@@ -20,10 +20,11 @@ from threadpoolctl import threadpool_limits
 
 from .config import CaseConfig
 from .diagnostics import diagnostics_row
-from .errors import CaseError, MPSFlowError, RunInterrupted, SimulationError
+from .errors import CaseError, RunInterrupted, SimulationError
 from .geometry import ParticleArrays, build_geometry
 from .instruments import Instruments
-from .output import DiagnosticsWriter, HDF5Writer, VTUWriter, write_json
+from .output import (DiagnosticsWriter, HDF5Writer, VTUWriter, atomic_target,
+                     write_json)
 from .particles import DUMMY, FLUID, WALL, Particles
 from .step import MovingBody, Stepper, StepStats
 
@@ -38,7 +39,8 @@ def prepare_output_dir(path: Path, force: bool) -> Path:
     if path.exists() and not path.is_dir():
         raise CaseError(f"{path}: output path exists and is not a directory")
     if path.is_dir() and any(path.iterdir()) and not force:
-        raise CaseError(f"{path}: output directory is not empty (use --force to overwrite)")
+        raise CaseError(f"{path}: output directory is not empty (overwrite it with --force "
+                        "on the command line, force=True in Python)")
     parent = path if path.exists() else next((p for p in path.parents if p.exists()), Path("."))
     if not parent.is_dir():
         raise CaseError(f"{path}: {parent} is not a directory")
@@ -73,10 +75,38 @@ def release_freed_memory_promptly() -> None:
     mallopt(m_trim_threshold, 1 << 20)
 
 
-def choose_threads(n_particles: int) -> int:
-    """Numba threads for a run: MPSFLOW_THREADS if set, else 1 for small runs, else all."""
+def busy_cores(interval: float = 0.15) -> float | None:
+    """How many cores other processes keep busy now: the non-idle share of /proc/stat over
+    ``interval`` seconds times the core count (this process idles meanwhile). None where
+    /proc/stat cannot be read (not Linux)."""
+    def sample():
+        with open("/proc/stat") as handle:
+            fields = [int(v) for v in handle.readline().split()[1:]]
+        idle = fields[3] + (fields[4] if len(fields) > 4 else 0)  # idle + iowait
+        return sum(fields[:8]), idle
+
+    try:
+        total0, idle0 = sample()
+        _time.sleep(interval)
+        total1, idle1 = sample()
+    except (OSError, ValueError, IndexError):
+        return None
+    if total1 <= total0:
+        return None
+    return (1.0 - (idle1 - idle0) / (total1 - total0)) * (os.cpu_count() or 1)
+
+
+def choose_threads(n_particles: int) -> tuple[int, str]:
+    """Numba threads for a run and why: MPSFLOW_THREADS if set; 1 below
+    PARALLEL_MIN_PARTICLES; else the cores other processes leave free, at least 1.
+
+    Why the free cores: Numba's threads wait for each other at every parallel loop, so one
+    thread on a core another process keeps busy stalls them all; measured on this 2-core
+    machine with a second run busy, a 4,640-particle step took 246.9 ms on 2 threads against
+    7.4 ms on 1 (issue 16)."""
     import numba
 
+    most = numba.config.NUMBA_NUM_THREADS
     env = os.environ.get("MPSFLOW_THREADS")
     if env:
         try:
@@ -85,10 +115,21 @@ def choose_threads(n_particles: int) -> int:
             raise CaseError(f"MPSFLOW_THREADS={env!r}: expected a positive integer") from None
         if wanted < 1:
             raise CaseError(f"MPSFLOW_THREADS={env!r}: expected a positive integer")
-        return min(wanted, numba.config.NUMBA_NUM_THREADS)
+        return min(wanted, most), "MPSFLOW_THREADS"
     if n_particles < PARALLEL_MIN_PARTICLES:
-        return 1
-    return numba.config.NUMBA_NUM_THREADS
+        return 1, f"fewer than {PARALLEL_MIN_PARTICLES} particles"
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    most = min(most, cores)
+    busy = busy_cores() if most > 1 else None
+    if busy is None:
+        return most, f"{most} cores"
+    free = max(1, min(most, int(round(cores - busy))))
+    if free < most:
+        return free, f"{cores - free} of {cores} cores busy with other processes"
+    return most, f"{most} free cores"
 
 
 class Simulation:
@@ -108,7 +149,7 @@ class Simulation:
         self.geometry = build_geometry(case, bodies)
         self.particles: Particles = self.geometry.particles
         self.stepper = Stepper(case, self.particles, self._moving_bodies(motions or {}))
-        self.threads = choose_threads(self.particles.n)
+        self.threads, self.threads_reason = choose_threads(self.particles.n)
         self.resume_data = None
         if resume:
             if output_dir is None:
@@ -131,7 +172,11 @@ class Simulation:
         self._neg_sum = 0.0
         self._iter_sum = 0.0
         self._outside_max = 0
-        self._stop_signal: int | None = None
+        self._stop_reason: str | None = None
+        # Wall time of the earlier segments of a resumed run, and when this segment's loop
+        # started: the summary's speed is the whole run's steps over the whole run's time.
+        self._wall_before = 0.0
+        self._segment_start: float | None = None
         dt = case.time.dt
         every = max(1, int(round(case.output.interval / dt)))
         n_steps = case.n_steps
@@ -205,11 +250,32 @@ class Simulation:
 
     # -------------------------------------------------------------- summary aggregates
     def aggregates_vector(self) -> list[float]:
-        return [self._neg_sum, self._iter_sum, float(self._outside_max)]
+        return [self._neg_sum, self._iter_sum, float(self._outside_max), self.wall_time()]
 
     def set_aggregates(self, values) -> None:
-        self._neg_sum, self._iter_sum, outside = (float(v) for v in values)
+        values = [float(v) for v in values]
+        self._neg_sum, self._iter_sum, outside = values[:3]
         self._outside_max = int(outside)
+        # Checkpoints written before 0.3 hold no wall time: the resumed speed then covers only
+        # the resumed steps (see _summary).
+        self._wall_before = values[3] if len(values) > 3 else float("nan")
+
+    def wall_time(self) -> float:
+        """Wall-clock seconds of the time loop so far, over every segment of a resumed run."""
+        running = (_time.perf_counter() - self._segment_start
+                   if self._segment_start is not None else 0.0)
+        return self._wall_before + running
+
+    @property
+    def finished(self) -> bool:
+        """True when a resumed run's checkpoint is already at the case's end."""
+        return (self.resume_data is not None and self.resume_data["step"] >= self.case.n_steps
+                and self.output_dir is not None and (self.output_dir / "summary.json").is_file())
+
+    def request_stop(self, reason: str) -> None:
+        """Stop cleanly after the step in progress: checkpoint, then raise RunInterrupted (what
+        SIGINT and SIGTERM do; a callback may call it too)."""
+        self._stop_reason = reason
 
     def _write_frame(self) -> None:
         for w in self.writers:
@@ -230,6 +296,10 @@ class Simulation:
 
     # -------------------------------------------------------------- the loop
     def run(self) -> dict:
+        """Run to the case's end time and return the summary. A resumed run that is already
+        finished changes nothing and returns the summary it wrote (see :attr:`finished`)."""
+        import json
+
         case = self.case
         out = self.output_dir
         n_steps = case.n_steps
@@ -237,6 +307,9 @@ class Simulation:
         if resume_step is not None and resume_step > n_steps:
             raise CaseError(f"{out}: the checkpoint (step {resume_step}) is past the end "
                             f"(step {n_steps}); raise time.end_time to continue")
+        if self.finished:
+            self.summary = json.loads((out / "summary.json").read_text())
+            return self.summary
         import numba
 
         numba.set_num_threads(self.threads)
@@ -257,7 +330,7 @@ class Simulation:
                 self._record(StepStats(step=0, time=0.0))
             bar = stack.enter_context(_progress(n_steps, case.time.dt, self.progress,
                                                 start=self.step_index))
-            start = _time.perf_counter()
+            self._segment_start = _time.perf_counter()
             last_checkpoint = _time.perf_counter()
             every = case.output.checkpoint_every
             minutes = case.output.checkpoint_minutes
@@ -283,19 +356,20 @@ class Simulation:
                                         or (minutes and now - last_checkpoint > 60 * minutes)):
                     self.checkpoint()
                     last_checkpoint = now
-                if self._stop_signal is not None:
+                if self._stop_reason is not None:
                     self.checkpoint()
                     raise RunInterrupted(
-                        f"stopped by signal {self._stop_signal} after step {self.step_index} "
+                        f"stopped by {self._stop_reason} after step {self.step_index} "
                         f"(t = {self.time:.6g} s); resume with: mpsflow run --resume {out}"
-                        if out is not None else f"stopped after step {self.step_index}")
-            wall = _time.perf_counter() - start
+                        if out is not None else
+                        f"stopped by {self._stop_reason} after step {self.step_index}")
+            segment = _time.perf_counter() - self._segment_start
             if out is not None:
                 self.checkpoint()
-        self.summary = self._summary(wall)
+        self.summary = self._summary(segment)
         if out is not None:
             write_json(out / "summary.json", self.summary)
-            if case.output.figures and case.output.hdf5:
+            if case.output.figures and (case.output.hdf5 or case.output.vtu):
                 from .plotting import plot_run
                 plot_run(out)
         return self.summary
@@ -328,8 +402,8 @@ class Simulation:
             courant = speed * case.time.dt / case.particles.spacing
             if courant > case.time.courant_limit:
                 raise SimulationError(
-                    f"step {stats.step} (t = {stats.time:.6g} s): Courant number {courant:.3g} "
-                    f"above time.courant_limit = {case.time.courant_limit:g} (particle "
+                    f"step {stats.step} (t = {stats.time:.6g} s): Courant number {courant:.6g} "
+                    f"above time.courant_limit = {case.time.courant_limit:.6g} (particle "
                     f"{int(p.ids[fastest])}, |u| = {speed:.3g} m/s); reduce time.dt")
         stats.outside = int(outside)
         self._outside_max = max(self._outside_max, stats.outside)
@@ -350,9 +424,15 @@ class Simulation:
         if self.diagnostics is not None:
             self.diagnostics.row(row)
 
-    def _summary(self, wall: float) -> dict:
+    def _summary(self, segment: float) -> dict:
         p, d = self.particles, self.stepper.derived
         steps = self.step_index
+        segment_steps = steps - (self.resume_data["step"] if self.resume_data else 0)
+        wall = self._wall_before + segment
+        if not math.isfinite(wall):  # resumed from a checkpoint without the earlier time
+            wall, steps_timed = segment, segment_steps
+        else:
+            steps_timed = steps
         last = self.rows[-1] if self.rows else None
         return {
             "case": self.case.name,
@@ -362,8 +442,9 @@ class Simulation:
             "steps": steps,
             "end_time": self.time,
             "wall_time_s": wall,
-            "seconds_per_step": wall / steps if steps else 0.0,
-            "particle_steps_per_s": p.n * steps / wall if wall > 0 else 0.0,
+            "resumed_from_step": self.resume_data["step"] if self.resume_data else None,
+            "seconds_per_step": wall / steps_timed if steps_timed else 0.0,
+            "particle_steps_per_s": p.n * steps_timed / wall if wall > 0 else 0.0,
             "ppe_iterations_mean": self._iter_sum / steps if steps else 0.0,
             "neg_frac_mean": self._neg_sum / steps if steps else 0.0,
             "neg_frac_final": float(last[6]) if last is not None else 0.0,
@@ -378,6 +459,7 @@ class Simulation:
             "ppe_hierarchy_builds": (self.stepper.pressure_solver.multigrid.builds
                                      if self.stepper.pressure_solver.multigrid else 0),
             "threads": self.threads,
+            "threads_reason": self.threads_reason,
             "timings_s": {k: round(v, 4) for k, v in self.stepper.timings.items()},
         }
 
@@ -408,9 +490,8 @@ def _speed_and_outside(pos, vel, kind, lo, hi):
 
 
 def atomic_write_text(path: Path, text: str) -> None:
-    tmp = Path(str(path) + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    with atomic_target(Path(path)) as tmp:
+        tmp.write_text(text)
 
 
 def check_disk_space(directory: Path, n_particles: int, n_frames: int, case: CaseConfig) -> None:
@@ -438,7 +519,7 @@ def _stop_signals(sim: "Simulation"):
         return
 
     def handler(signum, frame):
-        sim._stop_signal = signum
+        sim.request_stop(signal.Signals(signum).name)
 
     previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:

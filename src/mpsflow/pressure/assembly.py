@@ -17,7 +17,7 @@ import numba as nb
 import numpy as np
 import scipy.sparse as sp
 
-from ..operators import DUMMY, squared_distance
+from ..operators import DUMMY, kernel, squared_distance
 from .multigrid import CSR
 
 
@@ -54,9 +54,10 @@ def solved_rows(kind):
     """Row of each particle in the PPE system (-1 for dummies) and the particle of each row.
     Depends on the particle kinds only, so it is computed once per run."""
     n = kind.shape[0]
-    row_of = np.full(n, -1, dtype=np.int32)
+    row_of = np.empty(n, dtype=np.int32)  # np.empty and a loop: np.full compiles slowly
     count = 0
     for i in range(n):
+        row_of[i] = -1
         if kind[i] != DUMMY:
             row_of[i] = count
             count += 1
@@ -67,7 +68,7 @@ def solved_rows(kind):
     return row_of, particle
 
 
-@nb.njit(cache=True, parallel=True)
+@kernel
 def _row_counts(pos, surface, row_of, particle, indptr, indices, re):
     nrow = particle.shape[0]
     re2 = re * re
@@ -90,7 +91,7 @@ def _row_counts(pos, surface, row_of, particle, indptr, indices, re):
     return counts
 
 
-@nb.njit(cache=True, parallel=True)
+@kernel
 def _fill_rows(pos, kind, surface, row_of, particle, indptr, indices, re, coef, diag_extra,
                dirichlet_diag, reached, a_ptr, a_col, a_val):
     """Rows in ascending column order (the neighbour lists are sorted), diagonal included."""

@@ -27,6 +27,10 @@ import numba as nb
 import numpy as np
 import scipy.sparse as sp
 
+from ..operators import kernel
+
+PARALLEL = False  # each variant of a kernel sees its own value (see operators.Kernel)
+
 # Rows per Gauss-Seidel / reduction block (at most MAX_BLOCKS blocks per vector).
 _BLOCK_ROWS = 512
 _MAX_BLOCKS = 64
@@ -50,25 +54,36 @@ def _dot_range(a, b, lo, hi):
     return s
 
 
-@nb.njit(cache=True, parallel=True)
-def _dot_blocks(a, b, nb_):
+# Each helper below has one body for both variants of :class:`~mpsflow.operators.Kernel`:
+# the blocks are summed or swept in a ``prange`` loop where ``PARALLEL`` is true (and there is
+# more than one block: a parallel region costs microseconds to start), in a plain loop
+# otherwise, with the same blocks and the same order of summation, so both variants give the
+# same bits. No separate block kernels: every level of compiled calls is optimised again
+# inside its caller, so a shallow chain compiles faster.
+#
+# A constant argument of a call between compiled functions is typed as a literal, and the
+# callee is compiled once per literal value. So ranges start at ``n - n`` and the sign of
+# _apply is chosen by a test that is always true at run time: each helper compiles once.
+
+
+@kernel
+def _dot(a, b):
     n = a.shape[0]
-    partial = np.zeros(nb_)
-    for c in nb.prange(nb_):
-        partial[c] = _dot_range(a, b, c * n // nb_, (c + 1) * n // nb_)
+    nb_ = _block_count(n)
+    if PARALLEL and nb_ > 1:
+        partial = np.zeros(nb_)
+        for c in nb.prange(nb_):
+            partial[c] = _dot_range(a, b, c * n // nb_, (c + 1) * n // nb_)
+        total = 0.0
+        for c in range(nb_):
+            total += partial[c]
+        return total
+    if nb_ == 1:
+        return _dot_range(a, b, n - n, n)
     total = 0.0
     for c in range(nb_):
-        total += partial[c]
+        total += _dot_range(a, b, c * n // nb_, (c + 1) * n // nb_)
     return total
-
-
-@nb.njit(cache=True)
-def _dot(a, b):
-    # Small vectors stay serial: a parallel region costs microseconds to start.
-    nb_ = _block_count(a.shape[0])
-    if nb_ == 1:
-        return _dot_range(a, b, 0, a.shape[0])
-    return _dot_blocks(a, b, nb_)
 
 
 @nb.njit(cache=True)
@@ -81,33 +96,28 @@ def _residual_range(ptr, idx, val, x, b, r, lo, hi, sign):
         r[i] = s if sign > 0 else b[i] - s
 
 
-@nb.njit(cache=True, parallel=True)
-def _residual_blocks(ptr, idx, val, x, b, r, sign, nb_):
-    n = ptr.shape[0] - 1
-    for c in nb.prange(nb_):
-        _residual_range(ptr, idx, val, x, b, r, c * n // nb_, (c + 1) * n // nb_, sign)
-
-
-@nb.njit(cache=True)
+@kernel
 def _apply(ptr, idx, val, x, b, r, sign):
+    # Rows are independent: the blocks only share the work among threads.
     n = ptr.shape[0] - 1
     nb_ = _block_count(n)
-    if nb_ == 1:
-        _residual_range(ptr, idx, val, x, b, r, 0, n, sign)
+    if PARALLEL and nb_ > 1:
+        for c in nb.prange(nb_):
+            _residual_range(ptr, idx, val, x, b, r, c * n // nb_, (c + 1) * n // nb_, sign)
     else:
-        _residual_blocks(ptr, idx, val, x, b, r, sign, nb_)
+        _residual_range(ptr, idx, val, x, b, r, n - n, n, sign)
 
 
-@nb.njit(cache=True)
+@kernel
 def _matvec(ptr, idx, val, x, y):
     """y = A x for a CSR matrix."""
-    _apply(ptr, idx, val, x, x, y, 1)
+    _apply(ptr, idx, val, x, x, y, 1 if ptr.shape[0] > 0 else -1)
 
 
-@nb.njit(cache=True)
+@kernel
 def _residual(ptr, idx, val, x, b, r):
     """r = b - A x."""
-    _apply(ptr, idx, val, x, b, r, -1)
+    _apply(ptr, idx, val, x, b, r, -1 if ptr.shape[0] > 0 else 1)
 
 
 @nb.njit(cache=True)
@@ -126,25 +136,25 @@ def _gauss_seidel_range(ptr, idx, val, diag, x, b, frozen, lo, hi, backward):
         x[i] = s / diag[i]
 
 
-@nb.njit(cache=True, parallel=True)
-def _gauss_seidel_blocks(ptr, idx, val, diag, x, b, frozen, backward, nb_):
-    n = ptr.shape[0] - 1
-    frozen[:] = x
-    for c in nb.prange(nb_):
-        _gauss_seidel_range(ptr, idx, val, diag, x, b, frozen, c * n // nb_,
-                            (c + 1) * n // nb_, backward)
-
-
-@nb.njit(cache=True)
+@kernel
 def _hybrid_gauss_seidel(ptr, idx, val, diag, x, b, frozen, backward):
     """One Gauss-Seidel sweep on A x = b in fixed row blocks; coupling to rows of other blocks
     uses their values from before the sweep (``frozen``), so the blocks are independent."""
     n = ptr.shape[0] - 1
     nb_ = _block_count(n)
     if nb_ == 1:  # one block: plain Gauss-Seidel, nothing is frozen
-        _gauss_seidel_range(ptr, idx, val, diag, x, b, x, 0, n, backward)
+        _gauss_seidel_range(ptr, idx, val, diag, x, b, x, n - n, n, backward)
+        return
+    for i in range(n):  # a loop, not frozen[:] = x: no shape-check code to compile
+        frozen[i] = x[i]
+    if PARALLEL:
+        for c in nb.prange(nb_):
+            _gauss_seidel_range(ptr, idx, val, diag, x, b, frozen, c * n // nb_,
+                                (c + 1) * n // nb_, backward)
     else:
-        _gauss_seidel_blocks(ptr, idx, val, diag, x, b, frozen, backward, nb_)
+        for c in range(nb_):
+            _gauss_seidel_range(ptr, idx, val, diag, x, b, frozen, c * n // nb_,
+                                (c + 1) * n // nb_, backward)
 
 
 @nb.njit(cache=True)
@@ -180,7 +190,7 @@ def _level_csr(ptr_all, idx_all, val_all, row_off, nnz_off, k):
     return ptr_all[r0:r1], idx_all[z0:z1], val_all[z0:z1]
 
 
-@nb.njit(cache=True)
+@kernel
 def _vcycle(f_ptr, f_idx, f_val, f_diag, f_scratch, f_frozen, h_int, h_val, offsets, lower,
             work, rhs, out):
     """out = M^-1 rhs: one symmetric V-cycle. The finest level smooths with the current matrix
@@ -210,27 +220,33 @@ def _vcycle(f_ptr, f_idx, f_val, f_diag, f_scratch, f_frozen, h_int, h_val, offs
             _cholesky_solve(lower, b, x)
             continue
         coarse_lo, coarse_hi = vec[k + 1] - n0, vec[k + 2] - n0
-        if down < nlev:  # going down: pre-smooth, restrict the residual
-            x[:] = 0.0
-            _hybrid_gauss_seidel(ptr, idx, val, diag, x, b, frozen, False)
+        # One call of the smoother with a runtime direction (a constant would compile it
+        # once per direction); loops instead of x[:] = 0 and x += r (no shape-check code).
+        up = down >= nlev
+        if up:  # going up: prolong the correction, then post-smooth backwards
+            pp, pi, pv = _level_csr(h_int[2], h_int[3], h_val[1], offsets[2], offsets[3], k)
+            _matvec(pp, pi, pv, work[0][coarse_lo:coarse_hi], r)
+            for i in range(x.shape[0]):
+                x[i] += r[i]
+        else:  # going down: pre-smooth from zero, then restrict the residual
+            for i in range(x.shape[0]):
+                x[i] = 0.0
+        _hybrid_gauss_seidel(ptr, idx, val, diag, x, b, frozen, up)
+        if not up:
             _residual(ptr, idx, val, x, b, r)
             rp, ri, rv = _level_csr(h_int[4], h_int[5], h_val[2], offsets[4], offsets[5], k)
             _matvec(rp, ri, rv, r, work[1][coarse_lo:coarse_hi])
-        else:  # going up: prolong the correction, post-smooth
-            pp, pi, pv = _level_csr(h_int[2], h_int[3], h_val[1], offsets[2], offsets[3], k)
-            _matvec(pp, pi, pv, work[0][coarse_lo:coarse_hi], r)
-            x += r
-            _hybrid_gauss_seidel(ptr, idx, val, diag, x, b, frozen, True)
 
 
-@nb.njit(cache=True)
+@kernel
 def _pcg(ptr, idx, val, b, x, rtol, max_iterations, h_int, h_val, offsets, lower, work, r, z,
          p, q, diag, frozen):
     """Preconditioned CG from the start vector x (overwritten). Returns the iteration count,
     or -1 when ``max_iterations`` pass without reaching ||r|| <= rtol ||b||."""
     norm_b = np.sqrt(_dot(b, b))
     if norm_b == 0.0:
-        x[:] = 0.0
+        for i in range(x.shape[0]):
+            x[i] = 0.0
         return 0
     target = rtol * norm_b
     _residual(ptr, idx, val, x, b, r)
@@ -238,7 +254,8 @@ def _pcg(ptr, idx, val, b, x, rtol, max_iterations, h_int, h_val, offsets, lower
         return 0
     _diagonal(ptr, idx, val, diag)
     _vcycle(ptr, idx, val, diag, q, frozen, h_int, h_val, offsets, lower, work, r, z)
-    p[:] = z
+    for i in range(p.shape[0]):
+        p[i] = z[i]
     rz = _dot(r, z)
     if not rz > 0.0:  # breakdown: the preconditioned residual vanished or is indefinite
         return -1

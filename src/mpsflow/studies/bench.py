@@ -7,19 +7,33 @@ runs in its own process, so that its peak memory is its own. A run does a few wa
 (Numba compilation is cached beforehand), then times every step of a fixed number of steps.
 
 Per row: particles, ms per step (mean over the timed steps, so that multigrid rebuilds count,
-and the median), particle-steps per second, peak resident memory, bytes per particle, PPE
-iterations per step, hierarchy builds, and the share of the step spent in neighbour search,
-PPE assembly, PPE solve and the rest. Results go to ``bench.json`` and ``bench.md``.
-Timings are measurements of this machine, never assertions of the test suite.
+and the median), particle-steps per second, peak resident memory, bytes per particle (see
+:func:`particle_bytes`), PPE iterations per step, hierarchy builds, and the share of the step
+spent in neighbour search, PPE assembly, PPE solve and the rest. Results go to ``bench.json``
+and ``bench.md``. Timings are measurements of this machine, never assertions of the test suite.
+
+``run_compare`` (``mpsflow bench --compare-mpsbasic PATH``) times the same dam break in
+MPS-Basic (https://github.com/MPS-Basic/MPS-Basic, C++) beside mpsflow, size by size in one run,
+and adds the side-by-side table. MPS-Basic is not part of this project: it is built from a
+checkout the user gives (:func:`build_mpsbasic`, ``benchmarks/mpsbasic_build.py``). Facts about
+it are cited by file, read at commit ``MPSBASIC_COMMIT``.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
+import shutil
+import statistics
 import subprocess
 import sys
+import tempfile
+import threading
+import time
 from pathlib import Path
+
+from ..errors import CaseError
 
 DEFAULT_SIZES = ["0.025", "0.0125", "0.00625", "0.003125", "0.0015625", "1m"]
 MILLION = {"particles.spacing": 0.00125, "geometry.bodies.tank.size": [8.0, 0.7],
@@ -68,6 +82,7 @@ def clock(s, stats):
     now = time.perf_counter()
     if stats.step == warmup:
         marks["t"] = now
+        marks["cpu"] = time.process_time()
         marks["phases"] = dict(s.stepper.timings)
         marks["builds"] = s.stepper.pressure_solver.multigrid.builds
     elif stats.step > warmup:
@@ -76,6 +91,7 @@ def clock(s, stats):
         iters.append(stats.ppe_iterations)
 sim.callbacks.append(clock)
 sim.run()
+cpu = time.process_time() - marks["cpu"]  # all threads of the process, from step `warmup` on
 total = sum(times)
 phases = {k: v - marks["phases"][k] for k, v in sim.stepper.timings.items()}
 peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -83,9 +99,9 @@ print(json.dumps({"particles": sim.particles.n, "fluid": sim.particles.count(0),
                   "dim": case.dim,
                   "ms_per_step": 1000 * total / len(times),
                   "ms_per_step_median": 1000 * float(np.median(times)),
+                  "cpu_ms_per_step": 1000 * cpu / len(times),
                   "particle_steps_per_s": sim.particles.n * len(times) / total,
                   "peak_rss_mb": peak_kb / 1024,
-                  "bytes_per_particle": 1024 * peak_kb / sim.particles.n,
                   "ppe_iterations": float(np.mean(iters)), "threads": sim.threads,
                   "hierarchy_builds": sim.stepper.pressure_solver.multigrid.builds
                   - marks["builds"], "steps": len(times),
@@ -97,9 +113,13 @@ print(json.dumps({"particles": sim.particles.n, "fluid": sim.particles.count(0),
 """
 
 
-def run_one(size: str, threads: int, warmup: int, steps: int, timeout: float) -> dict:
+def run_one(size: str, threads: int, warmup: int, steps: int, timeout: float,
+            case: tuple[str, dict] | None = None) -> dict:
+    """One worker process: ``size`` names the row; ``case`` (name, overrides) defaults to the
+    benchmark case of that size."""
     env = dict(os.environ, MPSFLOW_THREADS=str(threads), NUMBA_NUM_THREADS=str(max(threads, 1)))
-    proc = subprocess.run([sys.executable, "-c", _WORKER, json.dumps(case_overrides(size)),
+    case = case if case is not None else case_overrides(size)
+    proc = subprocess.run([sys.executable, "-c", _WORKER, json.dumps(case),
                            str(warmup), str(steps)], capture_output=True, text=True, env=env,
                           timeout=timeout)
     if proc.returncode != 0:
@@ -110,14 +130,64 @@ def run_one(size: str, threads: int, warmup: int, steps: int, timeout: float) ->
     return row
 
 
+# Bytes per particle. The peak RSS of a worker is mostly the interpreter and its libraries
+# (about 200 MB: Python, NumPy, SciPy, Numba's loaded kernels, PyAMG), so peak / particles
+# measures the interpreter at small sizes (365,140 B at 584 particles). What the particles
+# cost is the increment over a baseline worker of the same kind (same dimension and thread
+# count, same steps) on a case of a few hundred particles. It is reported only where that
+# increment is at least BASELINE_SHARE of the baseline's peak (about 21 MB). Below that it
+# is small beside what is not the particles': the baseline's own peak moved by 0.4 MB over
+# four runs here, its share of allocator pages and of arrays sized by the tank rather than
+# the particles is unknown, and at 584 particles the increment was within that spread.
+BASELINE_SIZES = {2: "0.05", 3: "3d:0.05"}  # 258 and 4,874 particles
+BASELINE_SHARE = 0.10
+
+
+def size_dim(size: str) -> int:
+    return 3 if size.startswith("3d") else 2
+
+
+def particle_bytes(peak_mb: float, particles: int, base_peak_mb: float,
+                   base_particles: int) -> float | None:
+    """Bytes per particle as the increment of peak RSS over the baseline worker, or None
+    where the increment is below BASELINE_SHARE of the baseline's peak (not meaningful)."""
+    extra_mb = peak_mb - base_peak_mb
+    if particles <= base_particles or extra_mb < BASELINE_SHARE * base_peak_mb:
+        return None
+    return extra_mb * 1024 * 1024 / (particles - base_particles)
+
+
+def add_particle_bytes(rows: list[dict], baselines: dict[tuple[int, int], dict]) -> None:
+    """Set ``bytes_per_particle`` (None: not meaningful) and the baseline of each row."""
+    for r in rows:
+        base = baselines.get((r.get("dim", size_dim(r["size"])), r["threads"]))
+        if "error" in r or base is None or "error" in base:
+            continue
+        r["baseline"] = {"size": base["size"], "particles": base["particles"],
+                         "peak_rss_mb": base["peak_rss_mb"]}
+        r["bytes_per_particle"] = particle_bytes(r["peak_rss_mb"], r["particles"],
+                                                 base["peak_rss_mb"], base["particles"])
+
+
+def run_baselines(sizes: list[str], threads: list[int], warmup: int, steps: int,
+                  timeout: float) -> dict[tuple[int, int], dict]:
+    out = {}
+    for dim in sorted({size_dim(s) for s in sizes}):
+        for t in threads:
+            out[(dim, t)] = run_one(BASELINE_SIZES[dim], t, warmup, steps, timeout)
+    return out
+
+
 def run_bench(out: Path, sizes: list[str], threads: list[int], warmup: int = 3,
               steps: int = 20, timeout: float = 3600.0, progress=None) -> list[dict]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    baselines = run_baselines(sizes, threads, warmup, steps, timeout)
     rows = []
     for size in sizes:
         for t in threads:
             rows.append(run_one(size, t, warmup, steps, timeout))
+            add_particle_bytes(rows[-1:], baselines)
             if progress:
                 progress(rows[-1])
             (out / "bench.json").write_text(json.dumps(rows, indent=2) + "\n")
@@ -125,27 +195,326 @@ def run_bench(out: Path, sizes: list[str], threads: list[int], warmup: int = 3,
     return rows
 
 
-def write_bench_table(out: Path, rows: list[dict]) -> Path:
+def _bench_lines(rows: list[dict]) -> list[str]:
     header = ["size", "dim", "threads", "particles", "ms/step", "median ms/step",
-              "particle-steps/s", "peak RSS [MB]", "bytes/particle", "PPE it/step",
-              "AMG builds", "neighbours", "PPE assembly", "PPE solve", "rest"]
+              "particle-steps/s", "peak RSS [MB]", "bytes/particle over baseline",
+              "PPE it/step", "AMG builds", "neighbours", "PPE assembly", "PPE solve", "rest"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for r in rows:
         if "error" in r:
             lines.append(f"| {r['size']} | | {r['threads']} | failed: {r['error']} |")
             continue
+        per_particle = r.get("bytes_per_particle")
         lines.append("| " + " | ".join([
             r["size"], str(r.get("dim", 2)), str(r["threads"]), str(r["particles"]),
             f"{r['ms_per_step']:.2f}", f"{r.get('ms_per_step_median', r['ms_per_step']):.2f}",
             f"{r['particle_steps_per_s']:.3g}", f"{r['peak_rss_mb']:.0f}",
-            f"{r['bytes_per_particle']:.0f}", f"{r['ppe_iterations']:.1f}",
+            "–" if per_particle is None else f"{per_particle:.0f}",
+            f"{r['ppe_iterations']:.1f}",
             f"{r.get('hierarchy_builds', '')}/{r.get('steps', '')}",
             *[f"{100 * r[k]:.0f} %" for k in ("share_neighbours", "share_ppe_assembly",
                                               "share_ppe_solve", "share_rest")]]) + " |")
+    bases = sorted({(r["baseline"]["size"], r["baseline"]["particles"],
+                     round(r["baseline"]["peak_rss_mb"]), r["threads"])
+                    for r in rows if "baseline" in r})
+    base_text = "; ".join(f"{s} ({n} particles, {t} thread(s)): {mb} MB"
+                          for s, n, mb, t in bases)
     lines += ["", "ms/step: mean over the timed steps, multigrid rebuilds included; AMG builds: "
-              "hierarchies built during the timed steps / timed steps; bytes/particle: peak "
-              "resident memory of the whole process (interpreter and libraries included) per "
-              "particle."]
+              "hierarchies built during the timed steps / timed steps; peak RSS: the whole "
+              "worker process, interpreter and libraries included; bytes/particle over "
+              "baseline: (peak RSS - peak RSS of a baseline worker of the same dimension and "
+              "thread count on a small case) / (particles - its particles), shown (else –) "
+              f"only where that increment is at least {100 * BASELINE_SHARE:.0f} % of the "
+              "baseline's peak, below which what is not the particles' (the spread of the "
+              "interpreter's own peak, allocator pages, arrays sized by the tank) is a large "
+              f"part of it. Baselines: {base_text or 'none'}."]
+    return lines
+
+
+def write_bench_table(out: Path, rows: list[dict], extra: list[str] | None = None) -> Path:
     path = Path(out) / "bench.md"
-    path.write_text("\n".join(lines) + "\n")
+    path.write_text("\n".join(_bench_lines(rows) + (extra or [])) + "\n")
     return path
+
+
+# ------------------------------------------------------------------ side by side with MPS-Basic
+
+MPSBASIC_COMMIT = "334886fc8143f9090e480370cae7bfbc2d878ff2"
+# MPS-Basic's scheme values that mpsflow's benchmark case does not already share: its shipped
+# dam break (input/dambreak/settings.yml) relaxes the density source with
+# relaxationCoefficientForPressure: 0.2; mpsflow's benchmark has gamma = 1. Every other value
+# written to MPS-Basic's settings (compressibility, surface threshold, collision, radii,
+# viscosity) comes from the mpsflow case itself (mpsbasic_settings).
+MPSBASIC_SCHEME = {"scheme.relaxation": 0.2}
+COMPARE_RADIUS = 2.1  # l0, every radius (the issue's condition; MPS-Basic ships 3.1/2.1/3.1)
+DEFAULT_COMPARE_SIZES = ["0.025", "0.00625", "0.0015625"]
+# Its sources are C++17 with these headers: Eigen (Debian libeigen3-dev), yaml-cpp
+# (libyaml-cpp-dev), fast-cpp-csv-parser's csv.h (libfccp-dev puts it in /usr/include/libfccp)
+# and p-ranav/argparse (header only; not packaged in Debian 12: give its include directory).
+MPSBASIC_INCLUDES = ["/usr/include/eigen3", "/usr/include/libfccp"]
+# -O2 and no OpenMP: one thread, as in the issue's table; NDEBUG drops Eigen's and weight()'s
+# asserts, as a CMake release build would.
+MPSBASIC_FLAGS = ["-std=c++17", "-O2", "-DNDEBUG", "-w"]
+_MPSBASIC_STEP = re.compile(r"^\s*(\d+): t=")  # src/simulation.cpp: fprintf(stderr, "%4d: t=...")
+
+
+def compare_case(size: str) -> tuple[str, dict]:
+    """The mpsflow side of the comparison: the benchmark case, MPS-Basic's relaxation, every
+    radius 2.1 l0."""
+    name, overrides = case_overrides(size)
+    radii = {f"radii.{k}": COMPARE_RADIUS for k in ("number_density", "gradient", "laplacian")}
+    return name, {**overrides, **MPSBASIC_SCHEME, **radii}
+
+
+def mpsbasic_settings(case, position, particles_file: str, end_time: float) -> str:
+    """MPS-Basic's settings YAML (keys read by src/loader.cpp, Loader::loadSettingYaml) for the
+    mpsflow ``case`` whose initial particles are at ``position``."""
+    s, l0 = case.scheme, case.particles.spacing
+    if s.surface_detection != "number-density":
+        raise CaseError("MPS-Basic detects the surface by number density only "
+                         f"(this case uses {s.surface_detection})")
+    if not (s.collision and s.clamp_negative_pressure and s.gradient == "minimum-pressure"
+            and s.source_term == "standard"):
+        raise CaseError("MPS-Basic's scheme is the standard source, P-hat gradient, clamping "
+                         "and collision; the case differs")
+    g = case.physics.gravity_vector(case.dim)
+    gravity = [float(g[0]), float(g[1]), float(g[2]) if case.dim == 3 else 0.0]
+    lo, hi = position.min(axis=0), position.max(axis=0)
+    # A particle outside the domain becomes a ghost (src/bucket.cpp, storeParticles); a margin
+    # of 2 l0 round the tank and its height again above it, as its own dam break leaves
+    # (domainMax y 2.0 over a 0.6 m tank), keep the timed steps clear of that.
+    top = hi.copy()
+    top[case.dim - 1] += hi[case.dim - 1] - lo[case.dim - 1]
+    dmin = [float(v) - 2 * l0 for v in lo] + ([0.0] if case.dim == 2 else [])
+    dmax = [float(v) + 2 * l0 for v in top] + ([0.0] if case.dim == 2 else [])
+    r = case.radii
+    values = {
+        "dim": case.dim, "particleDistance": l0, "dt": case.time.dt, "endTime": end_time,
+        # the first frame is written before the loop; one period longer than the run writes
+        # no other (src/simulation.cpp, saveCondition)
+        "outputPeriod": 10.0 * end_time, "cflCondition": case.time.courant_limit,
+        "numPhysicalCores": 1, "domainMin": dmin, "domainMax": dmax,
+        "defaultDensity": case.physics.density,
+        "kinematicViscosity": case.physics.kinematic_viscosity,
+        "xyz-input": True, "gravity": gravity,
+        "surfaceDetection-numberDensity-threshold": s.surface_threshold,
+        # its sub-test (|sum r_ij| per component > 1.0 l0) has no counterpart in mpsflow
+        "surfaceDetection-particleDistribution": False,
+        "surfaceDetection-particleDistribution-threshold": 1.0,
+        "pressureCalculationMethod": "Implicit", "compressibility": s.compressibility,
+        "relaxationCoefficientForPressure": s.relaxation, "soundSpeed": 17.1,
+        "collisionDistanceRatio": s.collision_distance,
+        "coefficientOfRestitution": s.restitution,
+        "radiusRatioForNumberDensity": r.number_density, "radiusRatioForGradient": r.gradient,
+        "radiusRatioForLaplacian": r.laplacian,
+        "particlesPath": particles_file, "outputVtkInBinary": True,
+    }
+
+    def text(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, list):
+            return "[" + ", ".join(text(x) for x in v) + "]"
+        if isinstance(v, float):
+            return repr(v) if ("." in repr(v) or "e" in repr(v)) else f"{v:.1f}"
+        return str(v)
+
+    return "".join(f"{k}: {text(v)}\n" for k, v in values.items())
+
+
+def mpsbasic_build_command(source: Path, dest: Path, include_dirs: list[str] | None = None,
+                           compiler: str = "g++") -> list[str]:
+    """The compile line of MPS-Basic's solver: every ``src/**/*.cpp`` of ``source`` (the
+    sources of its CMakeLists.txt target ``mps``), g++ -O2, one thread. Include directories:
+    ``include_dirs``, then $MPSBASIC_INCLUDE (separated by ``os.pathsep``), then Debian's."""
+    source = Path(source)
+    extra = [d for d in os.environ.get("MPSBASIC_INCLUDE", "").split(os.pathsep) if d]
+    includes = [*(include_dirs or []), *extra, *MPSBASIC_INCLUDES]
+    return [compiler, *MPSBASIC_FLAGS, *[f"-I{d}" for d in includes],
+            *sorted(str(p) for p in (source / "src").rglob("*.cpp")), "-lyaml-cpp", "-o",
+            str(dest)]
+
+
+def build_mpsbasic(source: Path, dest: Path, include_dirs: list[str] | None = None,
+                   compiler: str = "g++") -> Path:
+    """Compile MPS-Basic's solver from the checkout ``source`` into the executable ``dest``."""
+    source, dest = Path(source), Path(dest)
+    if not (source / "src" / "mps.cpp").is_file():
+        raise CaseError(f"{source}: not an MPS-Basic checkout (no src/mps.cpp)")
+    if shutil.which(compiler) is None:
+        raise CaseError(f"building MPS-Basic needs {compiler}, which is not on PATH")
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    proc = subprocess.run(mpsbasic_build_command(source, dest, include_dirs, compiler),
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        errors = [ln for ln in proc.stderr.splitlines() if "error" in ln] or ["no output"]
+        raise CaseError(f"building MPS-Basic failed ({errors[0].strip()}); it needs the "
+                        "headers of Eigen, yaml-cpp, csv.h and argparse/argparse.hpp "
+                        "(MPSBASIC_INCLUDE=dir)")
+    return dest
+
+
+def resolve_mpsbasic(path: Path, build_dir: Path) -> Path:
+    """An executable as given, or the solver built from a checkout into ``build_dir``."""
+    path = Path(path)
+    if path.is_dir():
+        return build_mpsbasic(path, Path(build_dir) / "mps")
+    if not (path.is_file() and os.access(path, os.X_OK)):
+        raise CaseError(f"{path}: neither an MPS-Basic checkout nor an executable")
+    return path
+
+
+def _cpu_seconds(pid: int) -> float | None:
+    """CPU time of a running process in seconds, to the nanosecond: the first field of
+    /proc/PID/schedstat (the scheduler's run time of its main thread; the serial build has no
+    other). None where the system has no such file."""
+    try:
+        with open(f"/proc/{pid}/schedstat") as f:
+            return int(f.read().split()[0]) * 1e-9
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def run_mpsbasic(binary: Path, size: str, warmup: int, steps: int, timeout: float,
+                 keep: Path | None = None) -> dict:
+    """Time MPS-Basic on the comparison case of ``size``: the particles mpsflow builds, the
+    settings from the same case. Each step prints its number on the unbuffered stderr
+    (src/simulation.cpp, timeStepReport); the steps are timed by those lines as they arrive."""
+    from .. import load_case
+    from ..casetools import export_case
+
+    name, overrides = compare_case(size)
+    dt = overrides["time.dt"]
+    case = load_case(name, {**overrides, "time.end_time": (warmup + steps) * dt})
+    with tempfile.TemporaryDirectory(prefix="mpsbasic-") as tmp:
+        tmp = Path(tmp)
+        _, particles = export_case(case, tmp / "input.prof", "prof")
+        # half a step more: its loop runs `while (time < endTime)` with time += dt
+        settings = mpsbasic_settings(case, particles.position, "./input.prof",
+                                     (warmup + steps + 0.5) * dt)
+        (tmp / "settings.yml").write_text(settings)
+        if keep is not None:
+            keep.mkdir(parents=True, exist_ok=True)
+            (keep / "settings.yml").write_text(settings)
+        (tmp / "result").mkdir()
+        env = dict(os.environ, OMP_NUM_THREADS="1")
+        stamps, cpu, tail = {}, {}, []
+        proc = subprocess.Popen([str(binary), "--setting", str(tmp / "settings.yml"),
+                                 "--output", str(tmp / "result")], stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, env=env, cwd=tmp)
+        timer = threading.Timer(timeout, proc.kill)
+        timer.start()
+        try:
+            for line in proc.stderr:
+                now = time.perf_counter()
+                text = line.decode(errors="replace").strip()
+                match = _MPSBASIC_STEP.match(text)
+                if match:
+                    stamps[int(match.group(1))] = now
+                    cpu[int(match.group(1))] = _cpu_seconds(proc.pid)
+                elif text:
+                    tail.append(text)
+            code = proc.wait()
+        finally:
+            timer.cancel()
+    row = {"size": size, "threads": 1, "particles": particles.n, "binary": str(binary)}
+    last = warmup + steps
+    if code != 0 or last not in stamps or warmup not in stamps:
+        why = tail[-1] if tail else f"exit status {code}"
+        return {**row, "error": f"MPS-Basic stopped at step {max(stamps, default=0)}: {why}"}
+    marks = [stamps[k] for k in range(warmup, last + 1)]
+    median = statistics.median(b - a for a, b in zip(marks, marks[1:]))
+    used = (cpu[last] - cpu[warmup]) if None not in (cpu[last], cpu[warmup]) else None
+    return {**row, "steps": steps, "ms_per_step": 1000 * (marks[-1] - marks[0]) / steps,
+            "ms_per_step_median": 1000 * median,
+            "cpu_ms_per_step": None if used is None else 1000 * used / steps,
+            "warnings": sum(1 for t in tail if t.startswith(("WARNING", "ERROR")))}
+
+
+def _fastest(runs: list[dict]) -> dict:
+    """The run of least wall-clock ms/step (the one the rest of the machine disturbed least),
+    with every run's ms/step and CPU ms/step beside it; a failed run where all failed."""
+    good = [r for r in runs if "error" not in r]
+    if not good:
+        return runs[-1]
+    best = dict(min(good, key=lambda r: r["ms_per_step"]))
+    best["runs_ms_per_step"] = [r["ms_per_step"] for r in good]
+    best["runs_cpu_ms_per_step"] = [r.get("cpu_ms_per_step") for r in good]
+    return best
+
+
+def run_compare(out: Path, sizes: list[str], mpsbasic: Path, warmup: int = 3, steps: int = 40,
+                timeout: float = 3600.0, progress=None, repeat: int = 1) -> list[dict]:
+    """mpsflow and MPS-Basic, size by size in one run, 1 thread each, alternating ``repeat``
+    times; each side keeps its fastest run. Rows: mpsflow's row with ``mpsbasic`` (its
+    timing) and ``ratio`` (mpsflow / MPS-Basic ms per step)."""
+    out = Path(out)
+    binary = resolve_mpsbasic(mpsbasic, out / "mpsbasic-build")  # bad input writes nothing
+    out.mkdir(parents=True, exist_ok=True)
+    baselines = run_baselines(sizes, [1], warmup, steps, timeout)
+    rows = []
+    for size in sizes:
+        ours, theirs = [], []
+        for _ in range(repeat):
+            # The 1-minute load average before each side: the timings are wall clock, so a
+            # machine shared with other work shows here (it counts the benchmark itself).
+            load = os.getloadavg()[0]
+            ours.append(run_one(size, 1, warmup, steps, timeout, case=compare_case(size)))
+            ours[-1]["load_before"] = load
+            load = os.getloadavg()[0]
+            theirs.append(run_mpsbasic(binary, size, warmup, steps, timeout,
+                                       keep=out / "mpsbasic-input" / size))
+            theirs[-1]["load_before"] = load
+        row, other = _fastest(ours), _fastest(theirs)
+        add_particle_bytes([row], baselines)
+        row["mpsbasic"] = other
+        if "error" not in row and "error" not in other:
+            if other["particles"] != row["particles"]:
+                other["error"] = (f"{other['particles']} particles, mpsflow has "
+                                  f"{row['particles']}")
+            else:
+                row["ratio"] = row["ms_per_step"] / other["ms_per_step"]
+                if other.get("cpu_ms_per_step") and row.get("cpu_ms_per_step"):
+                    row["cpu_ratio"] = row["cpu_ms_per_step"] / other["cpu_ms_per_step"]
+        rows.append(row)
+        if progress:
+            progress(row)
+        (out / "bench.json").write_text(json.dumps(rows, indent=2) + "\n")
+    write_bench_table(out, rows, compare_lines(rows, repeat))
+    return rows
+
+
+def _ms(value: float | None) -> str:
+    return "–" if value is None else f"{value:.2f}"
+
+
+def compare_lines(rows: list[dict], repeat: int = 1) -> list[str]:
+    lines = ["", "## Side by side with MPS-Basic", "",
+             "| size | particles | mpsflow ms/step | MPS-Basic ms/step | ratio "
+             "(mpsflow / MPS-Basic) | mpsflow CPU ms/step | MPS-Basic CPU ms/step | CPU ratio "
+             "| load before (mpsflow, MPS-Basic) |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        other = r.get("mpsbasic", {})
+        if "error" in r or "error" in other:
+            lines.append(f"| {r['size']} | | failed: {r.get('error') or other.get('error')} |")
+            continue
+        cpu_ratio = r.get("cpu_ratio")
+        lines.append(f"| {r['size']} | {r['particles']:,} | {r['ms_per_step']:.2f} | "
+                     f"{other['ms_per_step']:.2f} | {r['ratio']:.3f}× | "
+                     f"{_ms(r.get('cpu_ms_per_step'))} | {_ms(other.get('cpu_ms_per_step'))} | "
+                     f"{'–' if cpu_ratio is None else f'{cpu_ratio:.3f}×'} | "
+                     f"{r['load_before']:.1f}, {other['load_before']:.1f} |")
+    lines += ["", "Both: the same particles (mpsflow's dam break, written as MPS-Basic's .prof), "
+              "l0, Δt, steps, every radius 2.1 l0, 1 thread, no output during the timed steps; "
+              "MPS-Basic's settings.yml of each size is in mpsbasic-input/<size>/. ms/step: "
+              "mean over the timed steps after the warm-up ones (wall clock)"
+              + (f", the fastest of {repeat} alternating runs of each" if repeat > 1 else "")
+              + "; ratio: of the means. CPU "
+              "ms/step: the CPU time the process used over the same steps (mpsflow: its "
+              "process time; MPS-Basic: /proc/PID/schedstat): it leaves out the time spent "
+              "waiting for a core, not the slowdown of sharing caches and cores with other "
+              "work. Load before: the "
+              "1-minute load average as each side started (the benchmark counts 1 of it; "
+              "more than the cores means the wall-clock times are inflated)."]
+    return lines

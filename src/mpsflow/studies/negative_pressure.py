@@ -17,6 +17,7 @@ n*/n0, the source term b = rho gamma (n* - n0)/(dt^2 n0) and the depth below the
 from __future__ import annotations
 
 import csv
+import re
 import json
 from pathlib import Path
 
@@ -102,8 +103,11 @@ def case_metrics(case_dir: Path) -> dict:
 
 
 def _md_table(header: list[str], rows: list[list]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(str(v) for v in row) + " |" for row in rows]
+    def cell(value) -> str:  # a bare | in a cell (|H - H_lin|) would split it in two
+        return re.sub(r"(?<!\\)\|", r"\\|", str(value))
+
+    lines = ["| " + " | ".join(cell(h) for h in header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in rows]
     return "\n".join(lines) + "\n"
 
 
@@ -166,13 +170,50 @@ def diagnosis_table(out: Path, cases, radius_key: str) -> list[list]:
     return rows
 
 
+def number_density_figure(re_cases):
+    """Raw pressure against n*/n0 of the inner fluid, one panel per radius at the finest
+    spacing of the re x dL grid; returns the figure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
+
+    # The mechanism: raw pressure against n*/n0, per radius, finest spacing. Constrained
+    # layout and one shared y label keep the panels' tick labels from running into their
+    # neighbours; each panel keeps its own pressure scale (they differ five-fold).
+    finest = min(c.point["particles.spacing"] for c in re_cases)
+    chosen = [c for c in re_cases if c.point["particles.spacing"] == finest]
+    fig, axes = plt.subplots(1, len(chosen), figsize=(4.6 * len(chosen), 4), dpi=120,
+                             squeeze=False, layout="constrained")
+    for ax, c in zip(axes[0], chosen):
+        dg = particle_diagnosis(c.directory)
+        inner = dg["surface"] == 0
+        sc = ax.scatter(dg["n_ratio"][inner], dg["pressure_raw"][inner],
+                        c=np.minimum(dg["depth"][inner], 6), cmap="viridis", s=6, vmin=0, vmax=6)
+        ax.axhline(0, color="k", lw=0.8)
+        ax.axvline(1, color="k", lw=0.8, ls="--")
+        # n*/n0 spans a few 1e-3 around 1: at most four round ticks (1 among them), or
+        # their labels touch.
+        ax.xaxis.set_major_locator(MaxNLocator(nbins=4, steps=[1, 2, 2.5, 5, 10]))
+        ax.yaxis.set_major_locator(MaxNLocator(nbins=6, steps=[1, 2, 2.5, 5, 10]))
+        ax.set_xlabel("n*/n0")
+        ax.set_title(f"re = {c.point['re']} dL, dL = {finest} m", fontsize=10)
+    fig.supylabel("raw PPE pressure [Pa]", fontsize=10)
+    # Depths are capped at 6 layers for the colour: the bar's arrow says "6 and deeper".
+    fig.colorbar(sc, ax=list(axes[0]), label="depth below the free surface [layers]",
+                 extend="max")
+    fig.suptitle("inner fluid particles at t = 0.01 s", fontsize=10)
+    return fig
+
+
 def plot_study(out: Path, groups) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..plotting import draw_pressure
+    from ..plotting import colorbar_beside, draw_pressure
 
     figs = out / "figures"
     figs.mkdir(exist_ok=True)
@@ -187,28 +228,12 @@ def plot_study(out: Path, groups) -> list[Path]:
         fig, ax = plt.subplots(figsize=(4.5, 6), dpi=120)
         sc = draw_pressure(ax, pos[box], kind[box], pres[box], c.case.particles.spacing,
                            title=f"dt = {c.case.time.dt} s, t = {END_TIME} s")
-        fig.colorbar(sc, ax=ax, label="raw PPE pressure [Pa] (black: P < 0)", shrink=0.7)
+        colorbar_beside(fig, [ax], sc, "raw PPE pressure [Pa] (black: P < 0)")
         path = figs / f"fig5_dt_{c.case.time.dt}.png"
         fig.savefig(path, bbox_inches="tight")
         plt.close(fig)
         written.append(path)
-    # The mechanism: raw pressure against n*/n0, per radius, finest spacing.
-    finest = min(c.point["particles.spacing"] for c in groups["re-all"])
-    chosen = [c for c in groups["re-all"] if c.point["particles.spacing"] == finest]
-    fig, axes = plt.subplots(1, len(chosen), figsize=(5.5 * len(chosen), 4), dpi=120,
-                             squeeze=False)
-    for ax, c in zip(axes[0], chosen):
-        dg = particle_diagnosis(c.directory)
-        inner = dg["surface"] == 0
-        sc = ax.scatter(dg["n_ratio"][inner], dg["pressure_raw"][inner],
-                        c=np.minimum(dg["depth"][inner], 6), cmap="viridis", s=6, vmin=0, vmax=6)
-        ax.axhline(0, color="k", lw=0.8)
-        ax.axvline(1, color="k", lw=0.8, ls="--")
-        ax.set_xlabel("n*/n0")
-        ax.set_ylabel("raw PPE pressure [Pa]")
-        ax.set_title(f"re = {c.point['re']} dL, dL = {finest} m", fontsize=10)
-    fig.colorbar(sc, ax=list(axes[0]), label="depth below the free surface [layers]")
-    fig.suptitle("inner fluid particles at t = 0.01 s", fontsize=10)
+    fig = number_density_figure(groups["re-all"])
     path = figs / "pressure_vs_number_density.png"
     fig.savefig(path, bbox_inches="tight")
     plt.close(fig)
