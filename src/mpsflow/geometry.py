@@ -21,7 +21,8 @@ particles of files and arrays. Positions are ``index * l0`` exactly, so a case b
 bit for bit the particles of the former hand-written tank builders (tested).
 
 Bad geometry is a :class:`CaseError` naming the body: no particle at this l0, fluid overlapping
-a wall's inner layers, fluid with no wall beneath it, overlapping file particles.
+a wall's inner layers, fluid with no wall beneath it (when there is gravity), overlapping file
+particles.
 """
 
 from __future__ import annotations
@@ -29,7 +30,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import ndimage
 
 from .config import CaseConfig
 from .errors import CaseError
@@ -141,6 +141,8 @@ def _container_layers(body, grid: _Grid, lo, hi, layers: int, wall_layers: int):
     inside = _mask(body, lo, hi, grid.l0)
     if not inside.any():
         return inside, inside, inside
+    from scipy import ndimage  # here: its import is 0.3 s of a short run's start-up
+
     dist = ndimage.distance_transform_cdt(~inside, metric="chessboard")
     kept = (dist >= 1) & (dist <= layers)
     solid = ~inside
@@ -263,6 +265,8 @@ class _LatticeClassifier:
                 # sites cannot change a kept layer.
                 wa, wb = self.grid.clip(a - pad, b + pad)
                 region, offset = self.solid[self.grid.slices(wa, wb)], a - wa
+            from scipy import ndimage
+
             dist = ndimage.distance_transform_cdt(np.pad(region, 1), metric="chessboard")
             dist = dist[tuple(slice(int(o) + 1, int(o) + 1 + n)
                               for o, n in zip(offset, inside.shape))]
@@ -336,8 +340,11 @@ def build_geometry(case: CaseConfig, arrays: dict[str, ParticleArrays] | None = 
     if not np.any(kinds == FLUID):
         raise CaseError("geometry.bodies: the case has no fluid particle")
     for name, body in bodies.items():
-        if body.lattice and body.velocity is not None:
-            vel[body_of == names.index(name)] = np.asarray(body.velocity, float)
+        if body.lattice:
+            mine = body_of == names.index(name)
+            given = body.initial_velocity(pos[mine])
+            if given is not None:
+                vel[mine] = given
     particles = Particles(position=pos, velocity=vel, kind=kinds, body=body_of)
     moving = {n: np.flatnonzero(body_of == names.index(n))
               for n, b in bodies.items() if b.motion is not None}
@@ -348,7 +355,8 @@ def build_geometry(case: CaseConfig, arrays: dict[str, ParticleArrays] | None = 
 
 
 def _check_fluid(case, grid, lattice, fluid, kind, names, l0):
-    """Every fluid body keeps particles, and each has a wall beneath it (along gravity)."""
+    """Every fluid body keeps particles, and each has a wall beneath it (along gravity; with
+    zero gravity no wall is needed)."""
     g = case.physics.gravity_vector(case.dim)
     axis = int(np.argmax(np.abs(g))) if np.any(g != 0.0) else case.dim - 1
     downward = g[axis] <= 0.0  # gravity towards decreasing index along ``axis``
@@ -365,7 +373,8 @@ def _check_fluid(case, grid, lattice, fluid, kind, names, l0):
         count = int(np.count_nonzero(mine))
         if count == 0:
             raise CaseError(f"{_describe(name)}: no particle at l0 = {l0}")
-        loose = int(np.count_nonzero(mine & ~below))
+        # Without gravity nothing falls: a free drop needs no wall beneath it.
+        loose = int(np.count_nonzero(mine & ~below)) if np.any(g != 0.0) else 0
         if loose:
             raise CaseError(f"{_describe(name)}: fluid outside every wall ({loose} of its "
                             f"{count} particles have no wall beneath them)")

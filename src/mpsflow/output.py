@@ -15,7 +15,6 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import h5py
-import meshio
 import numpy as np
 
 from .diagnostics import COLUMNS
@@ -72,6 +71,8 @@ class VTUWriter:
         vel = np.zeros((pos.shape[0], 3))
         vel[:, : pos.shape[1]] = f["velocity"]
         name = f"frames/frame_{sim.step_index:07d}.vtu"
+        import meshio  # here: 0.1 s of start-up that runs without VTU output need not pay
+
         mesh = meshio.Mesh(
             points, [("vertex", np.arange(pos.shape[0]).reshape(-1, 1))],
             point_data={"velocity": vel, "pressure_raw": f["pressure_raw"],

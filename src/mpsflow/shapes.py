@@ -45,6 +45,11 @@ class _Body(BaseModel):
     role: Literal["fluid", "wall"]
     side: Literal["inside", "outside"] = "inside"
     velocity: Optional[Vector] = Field(None, description="initial velocity [m/s] (fluid)")
+    velocity_gradient: Optional[Annotated[list[Vector], Field(min_length=2, max_length=3)]] = (
+        Field(None, description="initial velocity gradient G [1/s] (fluid): the velocity is "
+              "velocity + G (x - velocity_centre), G[i][j] = du_i/dx_j"))
+    velocity_centre: Optional[Vector] = Field(
+        None, description="point [m] where the linear field of velocity_gradient is zero")
     motion: Optional[MotionSpec] = Field(None, description="prescribed rigid motion (walls)")
 
     lattice: ClassVar[bool] = True  # filled on the l0 lattice (False: particles as given)
@@ -70,6 +75,30 @@ class _Body(BaseModel):
             self.motion.check_dimension(dim)
         if self.role == "wall" and self.velocity is not None:
             raise ValueError("velocity: a wall's velocity comes from its motion")
+        if (self.velocity_gradient is None) != (self.velocity_centre is None):
+            raise ValueError("velocity_gradient: give it together with velocity_centre")
+        if self.velocity_gradient is not None:
+            if self.role != "fluid" or not self.lattice:
+                raise ValueError("velocity_gradient: only a lattice fluid body has one")
+            if len(self.velocity_gradient) != dim or any(len(r) != dim
+                                                         for r in self.velocity_gradient):
+                raise ValueError(f"velocity_gradient: needs {dim} rows of {dim} components "
+                                 f"when dim = {dim}")
+            if len(self.velocity_centre) != dim:
+                raise ValueError(f"velocity_centre: needs {dim} coordinates when dim = {dim}")
+
+    def initial_velocity(self, points: np.ndarray) -> np.ndarray | None:
+        """Initial velocity [m/s] of the particles at ``points`` (M, d): ``velocity`` plus the
+        linear field G (x - centre); None when the body gives neither."""
+        if self.velocity is None and self.velocity_gradient is None:
+            return None
+        out = np.zeros_like(points, dtype=np.float64)
+        if self.velocity is not None:
+            out += np.asarray(self.velocity, float)
+        if self.velocity_gradient is not None:
+            G = np.asarray(self.velocity_gradient, float)
+            out += (points - np.asarray(self.velocity_centre, float)) @ G.T
+        return out
 
     def bounds(self, dim: int) -> tuple[np.ndarray, np.ndarray]:
         """Axis-aligned box (lo, hi) around the shape [m]."""

@@ -398,6 +398,22 @@ BENCH_VOLATILE = ("ms/step", "µs per particle-step", "peak RSS [MB]", "bytes/pa
                   "PPE assembly", "PPE solve", "rest", "build [s]",
                   "share of the step moving walls")
 
+def _analytic(work: Path, workers: int, root: Path) -> Products:
+    """The analytic cases for every preset at both levels; the findings written below the
+    table's mark in docs/analytic.md are kept (studies/analytic.py, write_doc)."""
+    import shutil
+
+    from .analytic import main as analytic_main
+
+    work.mkdir(parents=True, exist_ok=True)
+    doc = work / "analytic.md"
+    if (root / "docs/analytic.md").is_file():
+        shutil.copyfile(root / "docs/analytic.md", doc)
+    analytic_main(["--level", "coarse", "fine", "--out", str(work / "study"), "--doc",
+                   str(doc)])
+    return Products(documents={"docs/analytic.md": doc.read_text(encoding="utf-8")})
+
+
 TARGETS: dict[str, Target] = {t.name: t for t in [
     Target("remedies", "mpsflow compare --presets standard,textbook,tanaka-masunaga,"
            "khayyer-gotoh,truncation-aware --workers 1", ("docs/remedies.md",), _remedies,
@@ -406,6 +422,9 @@ TARGETS: dict[str, Target] = {t.name: t for t in [
     Target("validation", "mpsflow validate --resolution coarse --workers 1",
            ("docs/validation.md",), _validation("coarse"), "16 min (1 worker, 2 shared cores)",
            files=("docs/figures/validation/coarse/",)),
+    Target("analytic", "python -m mpsflow.studies.analytic --level coarse fine --out OUT "
+           "--doc docs/analytic.md", ("docs/analytic.md",), _analytic,
+           "about 10 min (1 thread; the fine standing waves take 2 min each)"),
     Target("negative-pressure", "mpsflow study negative-pressure --workers 1",
            ("docs/negative-pressure.md",), _negative_pressure,
            "52 s (1 worker); its tables are also checked by tests/test_sweep.py",

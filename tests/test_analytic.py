@@ -1,0 +1,212 @@
+"""Analytic verification cases (issue 13): the elliptical-drop ODE, the initial velocity field,
+the measures on hand-built particle sets, and one coarse run per case (see docs/analytic.md)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mpsflow import load_case
+from mpsflow.errors import CaseError
+from mpsflow.geometry import build_particles
+from mpsflow.particles import FLUID
+from mpsflow.studies import analytic as an
+
+
+# ------------------------------------------------------------------ the drop ODE
+def _rk4(t_end, steps=20000, A0=100.0, R=1.0):
+    y = np.array([A0, R, R])
+    h = t_end / steps
+    f = lambda y: np.array(an.drop_rhs(0.0, y))  # noqa: E731
+    for _ in range(steps):
+        k1 = f(y)
+        k2 = f(y + 0.5 * h * k1)
+        k3 = f(y + 0.5 * h * k2)
+        k4 = f(y + h * k3)
+        y = y + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return y
+
+
+def test_drop_ode_keeps_area_and_energy_and_matches_an_independent_integration():
+    t = np.linspace(0.0, 0.0076, 39)
+    s = an.solve_drop(t)
+    np.testing.assert_allclose(s["a"] * s["b"], 1.0, rtol=1e-9)  # a b = R^2
+    e = an.drop_kinetic_energy(s["A"], s["a"], s["b"])
+    np.testing.assert_allclose(e, e[0], rtol=1e-9)  # no work on a free, incompressible drop
+    assert e[0] == pytest.approx(math.pi * 100.0 ** 2 / 4.0)  # rho/2 A0^2 int r^2 dA
+    A, a, b = _rk4(0.0076)
+    assert s["A"][-1] == pytest.approx(A, rel=1e-8)
+    assert s["a"][-1] == pytest.approx(a, rel=1e-8) and s["b"][-1] == pytest.approx(b, rel=1e-8)
+    # The values PySPH's example prints at its end time 0.0076 s (semi-major axis 1/a ~ 1.94).
+    assert (s["a"][-1], s["b"][-1], s["A"][-1]) == pytest.approx((0.51427, 1.94452, 70.311),
+                                                                 rel=1e-4)
+    # A starts flat (a = b) and then falls (b > a), monotonically.
+    assert an.drop_rhs(0.0, (100.0, 1.0, 1.0))[0] == 0.0
+    assert np.all(np.diff(s["A"]) < 0.0) and np.all(np.diff(s["b"]) > 0.0)
+
+
+def test_drop_pressure_is_the_same_from_both_axes():
+    s = an.solve_drop([0.004])
+    A, a, b = s["A"][0], s["a"][0], s["b"][0]
+    dA = an.drop_rhs(0.0, (A, a, b))[0]
+    P = an.drop_centre_pressure(A, a, b, 1000.0)
+    assert P == pytest.approx(0.5 * 1000.0 * b * b * (A * A + dA), rel=1e-12)
+    assert an.drop_centre_pressure(100.0, 1.0, 1.0, 1000.0) == pytest.approx(5.0e6)
+
+
+# ------------------------------------------------------------------ the velocity field
+def test_velocity_gradient_gives_the_linear_field():
+    case = load_case("elliptical-drop")
+    body = case.geometry.bodies["drop"]
+    p = build_particles(case)
+    assert np.all(p.kind == FLUID)  # no walls: zero gravity needs none
+    G = np.asarray(body.velocity_gradient)
+    expected = (p.position - np.asarray(body.velocity_centre)) @ G.T
+    np.testing.assert_allclose(p.velocity, expected, rtol=0, atol=1e-12)
+    assert np.abs(p.position - np.asarray(body.centre)).max() < 1.0 + 1e-9
+    both = load_case("elliptical-drop", {"geometry.bodies.drop.velocity": [1.0, -2.0]})
+    np.testing.assert_allclose(build_particles(both).velocity, expected + [1.0, -2.0], atol=1e-12)
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"geometry.bodies.drop.velocity_centre": None}, "together with velocity_centre"),
+    ({"geometry.bodies.drop.velocity_gradient": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0],
+                                                 [0.0, 0.0, 1.0]]}, "needs 2 rows of 2"),
+    ({"geometry.bodies.drop.velocity_gradient": [[1.0, 0.0], [0.0, 1.0, 2.0]]},
+     "needs 2 rows of 2"),
+    ({"geometry.bodies.drop.velocity_centre": [0.0, 0.0, 0.0]}, "velocity_centre: needs 2"),
+    ({"geometry.bodies.drop.role": "wall"}, "only a lattice fluid body"),
+])
+def test_velocity_gradient_is_validated(change, message):
+    data_change = {k: v for k, v in change.items() if v is not None}
+    if None in change.values():
+        from mpsflow.config import load_case_data, validate_case
+
+        data, _ = load_case_data("elliptical-drop")
+        del data["geometry"]["bodies"]["drop"]["velocity_centre"]
+        with pytest.raises(CaseError, match=message):
+            validate_case(data)
+        return
+    with pytest.raises(CaseError, match=message):
+        load_case("elliptical-drop", data_change)
+
+
+def test_a_drop_with_gravity_and_no_wall_is_still_an_error():
+    with pytest.raises(CaseError, match="fluid outside every wall"):
+        build_particles(load_case("elliptical-drop", {"physics.gravity": 9.81}))
+
+
+# ------------------------------------------------------------------ measures
+def _disc(l0=0.02, R=1.0, centre=(0.0037, 0.0011)):
+    i = np.arange(-int(R / l0) - 2, int(R / l0) + 3) * l0
+    X, Y = np.meshgrid(i, i, indexing="ij")
+    pts = np.column_stack([X.ravel(), Y.ravel()])
+    return pts[np.sum((pts - centre) ** 2, axis=1) <= R * R]
+
+
+def test_semi_axes_and_area_of_an_affinely_mapped_lattice_disc_are_exact():
+    disc = _disc()
+    C0 = an.second_moments(disc)
+    a, b = 0.6, 1.0 / 0.6
+    ellipse = disc * [a, b] + [0.3, -0.2]  # the exact flow is this map
+    assert an.ellipse_axes(ellipse, C0, 1.0) == pytest.approx((a, b), rel=1e-12)
+    assert an.area_ratio(ellipse, C0) == pytest.approx(1.0, rel=1e-12)
+    assert an.area_ratio(disc * [a, 1.1 * b], C0) == pytest.approx(1.1, rel=1e-12)
+    # Without the t = 0 reference: 2 sqrt(<x'^2>) of a uniform lattice ellipse, within the
+    # lattice's sampling error (l0 / R = 0.02 here).
+    ea, eb = an.ellipse_axes(ellipse)
+    assert ea == pytest.approx(a, rel=0.01) and eb == pytest.approx(b, rel=0.01)
+    ext = an.extents(ellipse)
+    assert ext[0] == pytest.approx(a, abs=0.02 * a) and ext[1] == pytest.approx(b, abs=0.02 * b)
+    # A wrong shape is seen: a wider ellipse reads wider.
+    assert an.ellipse_axes(disc * [1.05 * a, b], C0, 1.0)[0] == pytest.approx(1.05 * a)
+
+
+def test_wave_metrics_recover_a_known_damped_oscillation():
+    T, delta = 1.2, 0.1
+    t = np.arange(0.0, 3.6, 0.001)
+    gamma = delta / T
+    eta = 0.52 + 0.05 * np.exp(-gamma * t) * np.cos(2 * np.pi * t / T)
+    X = 0.5 - 0.01 * np.exp(-gamma * t) * np.cos(2 * np.pi * t / T)
+    m = an.wave_metrics(t, eta, X, theory=T)
+    assert m["period_zero_crossing"] == pytest.approx(T, rel=2e-3)
+    assert m["period_fit"] == pytest.approx(T, rel=1e-5)  # the 0.05 s smoothing
+    assert m["log_decrement"] == pytest.approx(delta, rel=1e-3)
+    assert m["centroid_period"] == pytest.approx(T, rel=1e-6)
+    assert m["centroid_log_decrement"] == pytest.approx(delta, rel=1e-4)
+    short = an.wave_metrics(t[:1000], eta[:1000], X[:1000], theory=T)
+    assert math.isnan(short["period_error"])
+
+
+def test_the_doc_keeps_its_findings(tmp_path):
+    doc = tmp_path / "analytic.md"
+    doc.write_text("old table\n" + an.FINDINGS_MARK + "\nmy notes\n")
+    an.write_doc(doc, "new table\n")
+    text = doc.read_text()
+    assert text.startswith("new table") and "old table" not in text and "my notes" in text
+
+
+# ------------------------------------------------------------------ coarse runs
+@pytest.fixture(scope="module")
+def drop_run():
+    return an.run_drop(an.RECOMMENDED_PRESET)
+
+
+def test_drop_runs_and_holds_what_it_holds(drop_run):
+    r = drop_run
+    assert r["status"] == "ok", r["message"]
+    assert r["t_end"] == pytest.approx(0.0076)
+    # The long axis follows the ODE within 5 % and the scheme's own volume measure (inner
+    # number density) stays within 2 % of n0: measured +4.1 % and -0.9 % (khayyer-gotoh).
+    assert abs(r["b_error_end"]) < 0.05
+    assert abs(r["number_density_error_max"]) < 0.02
+    # The drop stretched: far from the ballistic a = R (1 - A0 t) = 0.24 and from the circle.
+    assert 0.4 < r["a"] < 0.8 and r["b"] > 1.8
+
+
+@pytest.mark.xfail(strict=True, reason="issue 13 target missed: the drop's short semi-axis is "
+                   "+16.9 % off the ODE at t = 0.0076 s (khayyer-gotoh, l0 = R/20; +16.2 % at "
+                   "R/40): the drop ends too wide while its inner n/n0 stays within 1 %")
+def test_drop_semi_axes_within_one_percent(drop_run):
+    assert drop_run["axis_error_end"] <= an.AXIS_TARGET
+
+
+@pytest.mark.xfail(strict=True, reason="issue 13 target missed: the drop's area (second "
+                   "moments) grows +21.7 % by t = 0.0076 s (khayyer-gotoh, l0 = R/20; +20.9 % at "
+                   "R/40)")
+def test_drop_area_within_one_percent(drop_run):
+    assert abs(drop_run["area_error_end"]) <= an.AREA_TARGET
+
+
+def test_only_the_antisymmetric_gradient_conserves_momentum():
+    cmps = an.run_drop("khayyer-gotoh", case=an.drop_case("khayyer-gotoh", gradient="cmps"))
+    assert cmps["status"] == "ok", cmps["message"]
+    assert cmps["momentum_drift_max"] < 1e-12  # round-off: measured 5e-15
+    standard = an.run_drop("khayyer-gotoh",
+                           case=an.drop_case("khayyer-gotoh", gradient="standard"))
+    assert standard["momentum_drift_max"] > 1e-4  # measured 4e-3: the test can tell
+
+
+@pytest.fixture(scope="module")
+def wave_run():
+    return an.run_wave(an.RECOMMENDED_PRESET)
+
+
+def test_standing_wave_runs_and_oscillates(wave_run):
+    r = wave_run
+    assert r["status"] == "ok", r["message"]
+    assert r["theory_period"] == pytest.approx(1.1818, abs=1e-4)
+    # Within the issue's 2 % by the gauge's zero crossings: measured -1.0 % (khayyer-gotoh).
+    assert abs(r["period_error"]) <= an.PERIOD_TARGET
+    assert abs(r["centroid_period_error"]) < 0.05
+    assert 0.0 < r["centroid_log_decrement"] < 0.3  # measured 0.106 per period
+
+
+@pytest.mark.xfail(strict=True, reason="issue 13 target missed by the fitted period: the "
+                   "centre of mass of the standing wave oscillates with a period -2.5 % off "
+                   "linear theory (khayyer-gotoh, l0 = 0.025 m; the gauge's zero crossings "
+                   "give -1.0 %)")
+def test_standing_wave_fitted_period_within_two_percent(wave_run):
+    assert abs(wave_run["centroid_period_error"]) <= an.PERIOD_TARGET
