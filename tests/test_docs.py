@@ -124,9 +124,17 @@ def test_regenerate_into_a_directory_keeps_the_prose(tmp_path):
     assert docs.PROVENANCE in docs.block_names(new)
     for name in ("3d-lattice-constants", "3d-particle-counts"):
         assert docs.read_block(new, name) == docs.read_block(old, name)
-    b, e = (new.index(docs.BEGIN.format(docs.PROVENANCE)),
-            new.index(docs.END.format(docs.PROVENANCE)) + len(docs.END.format(docs.PROVENANCE)))
-    assert new[:b] + new[e + 2:] == old  # the block and the blank line after it
+
+    def without_provenance(text):  # the block and the blank line after it
+        if docs.BEGIN.format(docs.PROVENANCE) not in text:
+            return text
+        b = text.index(docs.BEGIN.format(docs.PROVENANCE))
+        e = text.index(docs.END.format(docs.PROVENANCE)) + len(docs.END.format(docs.PROVENANCE))
+        return text[:b] + text[e + 2:]
+
+    # The repo's own doc may carry a provenance block of its last regeneration already.
+    assert without_provenance(new) == without_provenance(old)
+    assert without_provenance(new) != new
     again = docs.regenerate(["3d-tables"], out_dir=tmp_path, progress=None)
     assert again == written and (tmp_path / "docs" / "3d.md").read_text() == new
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from typing import Callable
 
-
 from .. import operators as ops
 
 
