@@ -17,22 +17,8 @@ import numpy as np
 FLUID, WALL, DUMMY = 0, 1, 2
 
 
-def _current_threads() -> int:
-    """Numba's thread count for the calling thread. The first call starts the threading layer
-    through the public API; later calls read the count directly (0.4 us instead of 1.1 us:
-    a kernel call of a small run costs a few microseconds, so this is a measurable share)."""
-    global _thread_count
-    nb.get_num_threads()
-    try:
-        from numba.np.ufunc.parallel import _get_num_threads as raw
-        raw()
-    except Exception:  # a Numba without it: the public call
-        raw = nb.get_num_threads
-    _thread_count = raw
-    return raw()
-
-
-_thread_count = _current_threads
+# Numba's thread count for the calling thread, read on every kernel call to pick a variant.
+_thread_count = nb.get_num_threads
 
 
 class Kernel:
@@ -91,9 +77,10 @@ class Kernel:
 
     def __call__(self, *args):
         # The variant dictionary is read directly: this runs for every kernel call.
-        d = self._variants.get(_thread_count() > 1)
+        parallel = _thread_count() > 1
+        d = self._variants.get(parallel)
         if d is None:
-            d = self.variant(_thread_count() > 1)
+            d = self.variant(parallel)
         return d(*args)
 
 
