@@ -312,8 +312,15 @@ def run_drop(preset: str, level: str = "coarse", case: CaseConfig | None = None)
     return out
 
 
-def run_wave(preset: str, level: str = "coarse", case: CaseConfig | None = None) -> dict:
-    """Run the standing wave for a preset; period and decay against linear theory."""
+# Ensemble members move the fluid lattice by up to this many l0 (seeded): the free surface
+# amplifies round-off, so one run's zero crossings are not the scheme's period.
+PERTURBATION = 1e-6
+
+
+def run_wave(preset: str, level: str = "coarse", case: CaseConfig | None = None,
+             seed: int = 0) -> dict:
+    """Run the standing wave for a preset; period and decay against linear theory. ``seed`` >
+    0 moves every fluid particle by up to PERTURBATION l0 first (an ensemble member)."""
     from ..simulation import Simulation
 
     case = case or wave_case(preset, level)
@@ -322,6 +329,10 @@ def run_wave(preset: str, level: str = "coarse", case: CaseConfig | None = None)
     start = _time.perf_counter()
     sim = Simulation(case)
     fluid = sim.particles.kind == 0
+    if seed:
+        rng = np.random.default_rng(seed)
+        sim.particles.position[fluid] += PERTURBATION * l0 * rng.uniform(
+            -1.0, 1.0, sim.particles.position[fluid].shape)
     record = Record()
 
     def sample(s):
@@ -334,7 +345,7 @@ def run_wave(preset: str, level: str = "coarse", case: CaseConfig | None = None)
            "gradient": case.scheme.gradient, "n_fluid": int(fluid.sum()),
            "status": "ok" if failure is None else "failed", "message": failure,
            "t_end": float(t[-1]), "wall_s": _time.perf_counter() - start,
-           "theory_period": theory}
+           "theory_period": theory, "seed": seed}
     out.update(wave_metrics(t, record.array("eta"), record.array("X"), theory))
     return out
 
