@@ -126,6 +126,23 @@ def test_pressure_solver_reports_a_missed_tolerance():
         PressureSolver("cg-amg", 1e-8, 100).solve(a, np.full(a.size, np.nan), None)
 
 
+def test_a_row_without_diagonal_fails_the_solve_cleanly():
+    """A PPE row whose diagonal vanished (no coupling left) cannot be smoothed: the solve must
+    end in a PressureSolveError that names it, never a ZeroDivisionError from the kernels."""
+    import scipy.sparse as sp
+
+    from mpsflow.errors import PressureSolveError
+
+    pos, kind, surface = tank(20, 15, 0.05, 11)
+    a = system_for(pos, kind, surface).csr.to_scipy().tolil()
+    a[5, :] = 0.0
+    a[:, 5] = 0.0
+    broken = CSR.from_scipy(sp.csr_matrix(a))
+    b = np.ones(broken.size)
+    with pytest.raises(PressureSolveError):
+        PressureSolver("cg-amg", 1e-8, 200).solve(broken, b, None)
+
+
 _THREADS_SCRIPT = textwrap.dedent("""
     import sys, numpy as np, numba
     numba.set_num_threads(int(sys.argv[1]))

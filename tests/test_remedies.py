@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from mpsflow import operators as ops
-from mpsflow.config import (PRESETS, GradientModel, PresetName, SourceTerm, SurfaceDetection,
-                            validate_case)
+from mpsflow.config import (PRESET_SECTIONS, PRESETS, GradientModel, PresetName, SourceTerm,
+                            SurfaceDetection, validate_case)
 from mpsflow.lattice import lattice_sums
 from mpsflow.neighbors import build_neighbor_list
 from mpsflow.pressure.gradients import GRADIENTS
@@ -111,8 +111,9 @@ def test_every_preset_validates(name):
     assert case.scheme.preset == name
     for key, value in PRESETS[name]["scheme"].items():
         assert getattr(case.scheme, key) == value, key
-    for key, value in PRESETS[name]["radii"].items():
-        assert getattr(case.radii, key) == value, key
+    for section in PRESET_SECTIONS:  # radii, layers, initial state a preset sets
+        for key, value in PRESETS[name].get(section, {}).items():
+            assert getattr(getattr(case, section), key) == value, f"{section}.{key}"
     assert case.scheme.source_term in SOURCE_TERMS
     assert case.scheme.gradient in GRADIENTS
     assert case.scheme.surface_detection in SURFACE_DETECTORS

@@ -23,11 +23,13 @@ def test_metric_on_a_hand_built_particle_set():
     kind = np.array([0, 0, 0, 0, 1], dtype=np.int8)  # the last one is a wall: not counted
     p_raw = np.array([-1.0, 0.0, 2.0, -3.0, -50.0])
     surface = np.array([0, 1, 0, 1, 0], dtype=np.int8)
-    count, front, pmin, pmax, neg, neg_inner, inner, umax = fluid_summary(
+    count, front, pmin, pmax, neg, neg_inner, inner, umax, walls, neg_walls = fluid_summary(
         pos, vel, kind, p_raw, surface)
     assert (count, neg, inner, neg_inner) == (4, 2, 2, 1)
     assert neg / count == 0.5 and neg_inner / inner == 0.5
     assert (front, pmin, pmax, umax) == (3.0, -3.0, 2.0, 5.0)
+    # the wall particle is negative: counted in the with-walls share only (3 of 5)
+    assert (walls, neg_walls) == (1, 1) and (neg + neg_walls) / (count + walls) == 0.6
 
 
 def test_grid_expansion_and_linked_keys():
@@ -88,10 +90,13 @@ def test_sweep_cli_bad_grid_exit_2(tmp_path):
 
 
 def test_negative_pressure_study_shows_the_papers_trends(tmp_path):
-    """The whole study (22 cases, 0.01 s each) on two local workers; the paper's trends:
-    more negative-pressure particles at dt = 0.0005 s than at 0.01 s, and at re = 4.1 dL than
-    at 2.1 dL for every dL. If a trend fails, that is a finding to report, not to tune."""
-    result = run_study(tmp_path, workers=2)
+    """The whole study with the paper preset (36 cases, most 0.01 s) on two local workers.
+
+    As written, the paper's trends: more negative-pressure particles at dt = 0.0005 s than at
+    0.01 s, and at re = 4.1 dL than at 2.1 dL for every dL. If a trend fails, that is a
+    finding to report, not to tune. Under the paper preset (the setting `mpsflow fit` found):
+    both trends, and the nine Table-3 cells within the issue's 10 points rms of the paper."""
+    result = run_study(tmp_path, workers=2, preset="paper")
     assert "failed" not in result
     assert result["trends"]["dt_smallest_exceeds_largest"]
     assert result["trends"]["re_largest_exceeds_smallest_at_every_dL"]
@@ -109,6 +114,44 @@ def test_negative_pressure_study_shows_the_papers_trends(tmp_path):
     start = report.index("## re x dL grid")
     end = report.index("## Diagnosis per particle")
     assert report[start:end] in docs
+    # the paper preset: its table is in the docs too, and it meets the issue's targets
+    preset = result["preset"]
+    assert (tmp_path / "table3_paper.md").read_text().strip() in docs
+    assert preset["rms"] <= 10.0, preset["rms"]
+    assert preset["trends"]["re_largest_exceeds_smallest_at_every_dL"]
+    assert preset["trends"]["dt_smallest_is_largest"]
+    # the start-up oscillation of the as-written scheme: most of the column negative at
+    # step 1, almost none at step 2 (docs/negative-pressure.md, "Why the negatives sit deep")
+    series = result["start_up_series"]
+    assert series[0] > 0.5 and series[1] < 0.05
+
+
+def test_paper_preset_is_the_fits_chosen_setting():
+    """The shipped preset is what `mpsflow fit` found (docs/paper-fit.json), not typed apart."""
+    import json
+    from pathlib import Path
+
+    from mpsflow.config import PRESETS
+    from mpsflow.studies.paper_fit import case_overrides
+    from mpsflow.studies.negative_pressure import preset_count
+
+    fit = json.loads((Path(__file__).resolve().parents[1] / "docs" / "paper-fit.json").read_text())
+    best = fit["paper_preset"]
+    assert best["rms"] <= 10.0 and best["figure3_reached_s"] >= 0.8
+    wanted = case_overrides(best["run"], 0.01, 2.1, 0.0005, 0.01)
+    from mpsflow.config import load_case
+
+    fitted = load_case("dam-break", wanted)
+    shipped = load_case("dam-break", {"particles.spacing": 0.01, "time.dt": 0.0005, "re": 2.1},
+                        preset="paper")
+    assert fitted.scheme.model_dump(exclude={"preset"}) == shipped.scheme.model_dump(
+        exclude={"preset"})
+    assert fitted.particles == shipped.particles
+    assert fitted.physics.initial_pressure == shipped.physics.initial_pressure
+    count = preset_count("paper")
+    assert {k: count[k] for k in best["count"]} == best["count"]
+    assert count["radii"] == best["run"]["radii"]
+    assert PRESETS["paper"]["radii"] == {}
 
 
 def test_sweep_submits_to_an_existing_scheduler(tmp_path):

@@ -272,6 +272,10 @@ def study(
     name: str = typer.Argument(..., metavar="NAME", help="the study: negative-pressure"),
     out: Path = typer.Option(Path("runs/negative-pressure"), "--out", "-o", metavar="DIR",
                              help=HELP_OUT_SWEEP),
+    preset: Optional[str] = typer.Option(
+        None, "--preset", "-p", metavar="NAME",
+        help="also run the grid under this preset, counted as it says (paper: the setting "
+        "fitted to the paper's Table 3), beside the as-written scheme"),
     workers: int = WORKERS_OPTION,
     scheduler: Optional[str] = SCHEDULER_OPTION,
     quiet: bool = QUIET_OPTION,
@@ -285,13 +289,19 @@ def study(
     _check_workers(workers)
     from .studies.negative_pressure import plan_study, run_study
 
+    if preset is not None:
+        from .config import PRESETS, did_you_mean
+
+        if preset not in PRESETS:
+            _fail(f"--preset {preset}: unknown preset{did_you_mean(preset, PRESETS)} "
+                  f"(available: {', '.join(PRESETS)})", EXIT_BAD_INPUT)
     try:
-        total = sum(len(v) for v in plan_study(out).values())
+        total = sum(len(v) for v in plan_study(out, preset=preset).values())
     except CaseError as err:
         _fail(str(err), EXIT_BAD_INPUT)
     try:
         result = _run_with_progress(total, quiet, lambda cb: run_study(
-            out, workers=workers, scheduler=scheduler, progress=cb))
+            out, workers=workers, scheduler=scheduler, progress=cb, preset=preset))
     except RunInterrupted as err:
         _stopped(str(err))
     if "failed" in result:
@@ -301,7 +311,52 @@ def study(
     for table in ("dt_sweep.md", "table3_re-all.md", "table3_re-ppe.md", "diagnosis.md"):
         typer.echo(f"## {table}\n" + (out / table).read_text())
     typer.echo("trends: " + ", ".join(f"{k} = {v}" for k, v in result["trends"].items()))
+    if "preset" in result:
+        section = result["preset"]
+        typer.echo(f"## {preset}\n" + (out / f"table3_{preset}.md").read_text())
+        if section["rms"] is not None:
+            typer.echo(f"Table-3 rms to the paper: {preset} {section['rms']:.1f} points, "
+                       f"as written {section['as_written_rms']:.1f}")
+        typer.echo(f"{preset} trends: " + ", ".join(f"{k} = {v}"
+                                                  for k, v in section["trends"].items()))
     typer.echo(f"report: {out / 'report.md'}")
+
+
+@app.command()
+def fit(
+    out: Path = typer.Option(Path("runs/paper-fit"), "--out", "-o", metavar="DIR",
+                             help="fit directory: one cached evaluation per run setting, "
+                             "fit.json and fit.md (rerun to resume)"),
+    trials: int = typer.Option(60, "--trials", metavar="N",
+                               help="Optuna TPE trials after the coarse grid (0 or more)"),
+    seed: int = typer.Option(1, "--seed", metavar="N", help="the sampler's seed"),
+    top: int = typer.Option(3, "--top", metavar="N",
+                            help="settings of the coarse grid: the N strongest of the "
+                            "sensitivity study (1 to 9)"),
+    workers: int = WORKERS_OPTION,
+    scheduler: Optional[str] = SCHEDULER_OPTION,
+    quiet: bool = QUIET_OPTION,
+) -> None:
+    """Fit the paper's unstated settings to its Table 3 and Figure 5 (sensitivity, grid, Optuna)."""
+    _check_workers(workers)
+    if trials < 0:
+        _fail(f"--trials {trials}: expected 0 or more", EXIT_BAD_INPUT)
+    if not 1 <= top <= 9:
+        _fail(f"--top {top}: expected 1 to 9 (there are 9 run settings)", EXIT_BAD_INPUT)
+    from .studies.paper_fit import run_fit
+
+    try:
+        result = run_fit(out, workers=workers, scheduler=scheduler, trials=trials, seed=seed,
+                         top=top, log=None if quiet else (lambda t: typer.echo(t, err=True)))
+    except RunInterrupted as err:
+        _stopped(str(err))
+    except MPSFlowError as err:
+        _fail(str(err), EXIT_SIMULATION_FAILED)
+    best = result["best"]
+    typer.echo(f"best Table-3 rms {best['rms']:.2f} points "
+               f"(as written {result['as_written']['rms']:.2f}); "
+               f"{result['flatness']['count']} full settings within 2 points")
+    typer.echo(f"report: {out / 'fit.md'}")
 
 
 @app.command()

@@ -137,6 +137,21 @@ def _legacy_marin_box(g: dict[str, Any], l0: float) -> dict[str, Any]:
 
 class ParticleSettings(_Section):
     spacing: PositiveFloat = Field(0.025, description="initial particle spacing l0 [m]")
+    # Wall layers: the first ``wall_layers`` are WALL particles (in the PPE), the rest up to
+    # ``boundary_layers`` DUMMY (number density only). Left out, ``boundary_layers`` follows the
+    # largest radius so that no wall particle lacks neighbours (mps-notes 1.8); a smaller value
+    # reproduces codes that keep mps.c's four layers at every radius.
+    wall_layers: Annotated[int, Field(ge=1, le=8)] = Field(
+        2, description="layers of WALL particles (solved in the PPE)")
+    boundary_layers: Optional[Annotated[int, Field(ge=1, le=12)]] = Field(
+        None, description="all wall layers, WALL and DUMMY; default: from the largest radius")
+
+    @model_validator(mode="after")
+    def _walls_fit(self) -> "ParticleSettings":
+        if self.boundary_layers is not None and self.boundary_layers < self.wall_layers:
+            raise ValueError(f"particles.boundary_layers = {self.boundary_layers} is below "
+                             f"particles.wall_layers = {self.wall_layers}")
+        return self
 
 
 class PhysicsSettings(_Section):
@@ -199,7 +214,7 @@ SourceTerm = Literal["standard", "tanaka-masunaga", "kondo-koshizuka", "khayyer-
 GradientModel = Literal["standard", "minimum-pressure", "cmps", "corrected"]
 SurfaceDetection = Literal["number-density", "neighbour-count", "combined", "centroid"]
 PresetName = Literal["standard", "textbook", "tanaka-masunaga", "khayyer-gotoh",
-                     "truncation-aware"]
+                     "truncation-aware", "paper"]
 
 
 class SchemeSettings(_Section):
@@ -343,7 +358,32 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                    "surface_detection": "neighbour-count"},
         "radii": {},
     },
+    # Not a remedy: the settings the target paper leaves unstated, fitted to its Table 3 and
+    # Figure 5 by `mpsflow fit` (docs/paper-fit.md; Table-3 rms 6.3 points against 23.9 as
+    # written). eq. (9) with gamma = 0.2 (mps.c's value) and kappa = 4.5e-9 1/Pa, beta = 0.95,
+    # the eq. (6) gradient, no clamping, and mps.c's four wall layers (two WALL) at every
+    # radius. The collision model changes nothing within the fitted 0.01 s; with it the
+    # paper's Table-1 dam break runs to 0.8 s (its Figure 3), without it it stops at 0.2 s.
+    # "study" says how the negative-pressure study counts under it (all radii follow re;
+    # the mean over the 0.01 s run of the share of fluid particles with P < 0). A test keeps
+    # this entry equal to the fit's result (tests/test_sweep.py).
+    "paper": {
+        "scheme": {**_BASE_SCHEME, "relaxation": 0.2, "compressibility": 4.5e-9,
+                   "surface_threshold": 0.95, "collision": True},
+        "radii": {},
+        "particles": {"wall_layers": 2, "boundary_layers": 4},
+        "study": {"radii": "all", "population": "fluid", "statistic": "time-mean",
+                  "end_time": 0.01},
+    },
 }
+# Presets that reproduce a paper's numbers rather than remedy anything: left out of the
+# remedies' comparisons and analytic tests.
+DIAGNOSTIC_PRESETS = ("paper",)
+
+
+# Case tables besides ``scheme`` a preset may set (``--preset`` replaces their keys; a case
+# file's ``scheme.preset`` fills in the keys the file leaves out).
+PRESET_SECTIONS = ("radii", "particles", "physics")
 
 
 @dataclass(frozen=True)
@@ -407,11 +447,12 @@ class CaseConfig(_Section):
         merged_scheme = dict(PRESETS[preset]["scheme"])
         merged_scheme.update(scheme)
         data["scheme"] = merged_scheme
-        radii = data.get("radii", {})
-        if isinstance(radii, dict):
-            merged_radii = dict(PRESETS[preset]["radii"])
-            merged_radii.update(radii)
-            data["radii"] = merged_radii
+        for section in PRESET_SECTIONS:  # a preset's radii, layers, initial state: the
+            given = data.get(section, {})  # case's own values win
+            if isinstance(given, dict) and PRESETS[preset].get(section):
+                merged = dict(PRESETS[preset][section])
+                merged.update(given)
+                data[section] = merged
         return data
 
     @model_validator(mode="after")
@@ -516,7 +557,9 @@ def _sums(re: float, dim: int) -> LatticeSums:
 def derive_constants(case: CaseConfig) -> DerivedConstants:
     l0, dim, radii = case.particles.spacing, case.dim, case.radii
     nd, gr, lap = (_sums(r, dim) for r in (radii.number_density, radii.gradient, radii.laplacian))
-    layers = max(4, required_boundary_layers(radii.largest))
+    parts = case.particles
+    layers = (parts.boundary_layers if parts.boundary_layers is not None
+              else max(4, parts.wall_layers + 2, required_boundary_layers(radii.largest)))
     u_est = math.sqrt(2.0 * case.physics.gravity_magnitude * case.initial_water_height)
     return DerivedConstants(
         dim=dim,
@@ -530,7 +573,7 @@ def derive_constants(case: CaseConfig) -> DerivedConstants:
         lam=lap.lam * l0 * l0,
         neighbours_number_density=nd.count,
         boundary_layers=layers,
-        wall_layers=2,
+        wall_layers=parts.wall_layers,
         courant_estimate=u_est * case.time.dt / l0,
     )
 
@@ -672,11 +715,12 @@ def apply_preset(data: dict[str, Any], preset: str) -> None:
         raise CaseError(f"--preset {preset}: unknown preset{did_you_mean(preset, PRESETS)} "
                         f"(available: {', '.join(PRESETS)})")
     data["scheme"] = {"preset": preset}
-    if PRESETS[preset]["radii"]:
-        radii = data.get("radii")
-        radii = dict(radii) if isinstance(radii, dict) else {}
-        radii.update(PRESETS[preset]["radii"])
-        data["radii"] = radii
+    for section in PRESET_SECTIONS:
+        if PRESETS[preset].get(section):
+            table = data.get(section)
+            table = dict(table) if isinstance(table, dict) else {}
+            table.update(PRESETS[preset][section])
+            data[section] = table
 
 
 def preset_shadowing(data: dict[str, Any], overrides: dict[str, Any]) -> list[str]:
@@ -690,9 +734,10 @@ def preset_shadowing(data: dict[str, Any], overrides: dict[str, Any]) -> list[st
     shadowed = [f"scheme.{k}" for k, v in scheme.items()
                 if k != "preset" and f"scheme.{k}" not in overrides
                 and wanted["scheme"].get(k) != v]
-    radii = data.get("radii") if isinstance(data.get("radii"), dict) else {}
-    shadowed += [f"radii.{k}" for k, v in wanted["radii"].items()
-                 if k in radii and radii[k] != v and f"radii.{k}" not in overrides]
+    for section in PRESET_SECTIONS:
+        table = data.get(section) if isinstance(data.get(section), dict) else {}
+        shadowed += [f"{section}.{k}" for k, v in wanted.get(section, {}).items()
+                     if k in table and table[k] != v and f"{section}.{k}" not in overrides]
     if not shadowed:
         return []
     return [f"--set scheme.preset={preset}: the case's {', '.join(shadowed)} override the "

@@ -9,17 +9,18 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .operators import FLUID
+from .operators import FLUID, WALL
 
 # Column order of diagnostics.csv; the first ten are the documented core columns.
 COLUMNS = ("time", "step", "n_fluid", "front_x", "p_min", "p_max", "neg_frac", "ppe_iterations",
            "ppe_residual", "courant", "neg_frac_inner", "n_surface", "n_unconnected", "collisions",
-           "n_outside")
+           "n_outside", "neg_frac_with_walls")
 
 
 @nb.njit(cache=True)
 def fluid_summary(pos, vel, kind, pressure_raw, surface):
-    """(n_fluid, front_x, p_min, p_max, n_negative, n_negative_inner, n_inner, max |u|)."""
+    """(n_fluid, front_x, p_min, p_max, n_negative, n_negative_inner, n_inner, max |u|,
+    n_wall, n_negative_wall); the wall counts are of WALL particles (solved in the PPE)."""
     n, d = pos.shape
     count = 0
     front = -np.inf
@@ -29,7 +30,13 @@ def fluid_summary(pos, vel, kind, pressure_raw, surface):
     neg_inner = 0
     inner = 0
     umax2 = 0.0
+    walls = 0
+    neg_walls = 0
     for i in range(n):
+        if kind[i] == WALL:
+            walls += 1
+            if pressure_raw[i] < 0.0:
+                neg_walls += 1
         if kind[i] != FLUID:
             continue
         count += 1
@@ -48,16 +55,18 @@ def fluid_summary(pos, vel, kind, pressure_raw, surface):
         for k in range(d):
             u2 += vel[i, k] * vel[i, k]
         umax2 = max(umax2, u2)
-    return count, front, pmin, pmax, neg, neg_inner, inner, np.sqrt(umax2)
+    return count, front, pmin, pmax, neg, neg_inner, inner, np.sqrt(umax2), walls, neg_walls
 
 
 def diagnostics_row(particles, stats, dt: float, spacing: float) -> tuple:
     """One row of diagnostics.csv, in :data:`COLUMNS` order."""
-    count, front, pmin, pmax, neg, neg_inner, inner, umax = fluid_summary(
+    count, front, pmin, pmax, neg, neg_inner, inner, umax, walls, neg_walls = fluid_summary(
         particles.position, particles.velocity, particles.kind, particles.pressure_raw,
         particles.surface)
     frac = neg / count if count else 0.0
     frac_inner = neg_inner / inner if inner else 0.0
+    # The paper does not say whether its Table 3 counts wall particles too (issue 14).
+    frac_walls = (neg + neg_walls) / (count + walls) if count + walls else 0.0
     return (stats.time, stats.step, count, front, pmin, pmax, frac, stats.ppe_iterations,
             stats.ppe_residual, umax * dt / spacing, frac_inner, stats.n_surface,
-            stats.unconnected, stats.collisions, stats.outside)
+            stats.unconnected, stats.collisions, stats.outside, frac_walls)

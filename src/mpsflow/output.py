@@ -224,6 +224,14 @@ class StepCSV:
         if resume_step is not None:
             from .checkpoint import truncate_csv
 
+            with open(self.path, newline="") as handle:
+                found = next(csv.reader(handle), [])
+            if found != self.header:  # appending would misalign the columns
+                from .errors import CaseError
+
+                raise CaseError(f"{self.path}: its columns are not this version's "
+                                f"({len(found)} against {len(self.header)}); the run cannot "
+                                "be resumed, rerun it from the start")
             truncate_csv(self.path, resume_step)
             self._handle = open(self.path, "a", newline="")
             self._writer = csv.writer(self._handle)

@@ -253,6 +253,9 @@ def _pcg(ptr, idx, val, b, x, rtol, max_iterations, h_int, h_val, offsets, lower
     if np.sqrt(_dot(r, r)) <= target:
         return 0
     _diagonal(ptr, idx, val, diag)
+    for i in range(diag.shape[0]):
+        if not diag[i] > 0.0:  # a row without a positive diagonal: Gauss-Seidel cannot
+            return -1          # smooth it (and would divide by zero); the solve fails
     _vcycle(ptr, idx, val, diag, q, frozen, h_int, h_val, offsets, lower, work, r, z)
     for i in range(p.shape[0]):
         p[i] = z[i]
@@ -422,6 +425,8 @@ class Hierarchy:
         sizes = [lv.A.shape[0] for lv in levels]
         offsets[8, 1:] = np.cumsum(sizes)
         diag = np.concatenate([np.zeros(0)] + [lv.A.diagonal() for lv in levels[1:]])
+        if not np.all(diag > 0.0):  # a coarse row Gauss-Seidel cannot smooth: not SPD
+            raise np.linalg.LinAlgError("a coarse level has a non-positive diagonal")
         lower = np.linalg.cholesky(levels[-1].A.toarray())
         levels[0].A = None
         for k in range(len(ops["P"])):

@@ -63,7 +63,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import PRESETS, CaseConfig, load_case
+from ..config import DIAGNOSTIC_PRESETS, PRESETS, CaseConfig, load_case
 from ..errors import CaseError, SimulationError
 from .sloshing import free_surface_polygon, measure_period, natural_period, smooth
 
@@ -402,9 +402,10 @@ def run_gradients(level: str = "coarse", base: str = GRADIENT_BASE_PRESET, log=p
 
 
 def run_presets(presets=None, level: str = "coarse", log=print) -> list[dict]:
-    """Both cases for every preset (default: all of config.PRESETS)."""
+    """Both cases for every preset (default: the remedies of config.PRESETS, without the
+    presets that only reproduce a paper's numbers)."""
     rows = []
-    for preset in presets or list(PRESETS):
+    for preset in presets or [p for p in PRESETS if p not in DIAGNOSTIC_PRESETS]:
         for runner in (run_drop, run_wave):
             row = runner(preset, level)
             rows.append(row)

@@ -196,11 +196,20 @@ def _validation(resolution: str):
     return build
 
 
+def _paper_fit(work: Path, workers: int, root: Path) -> Products:
+    from .paper_fit import run_fit
+
+    out = work / "paper-fit"
+    run_fit(out, workers=max(workers, 2))
+    return Products(documents={"docs/paper-fit.md": (out / "fit.md").read_text()},
+                    files={"docs/paper-fit.json": out / "fit.json"})
+
+
 def _negative_pressure(work: Path, workers: int, root: Path) -> Products:
     from .negative_pressure import run_study
 
     out = work / "negative-pressure"
-    result = run_study(out, workers=workers)
+    result = run_study(out, workers=workers, preset="paper")
     if "failed" in result:
         raise RuntimeError(f"negative-pressure study: cases failed: {result['failed']}")
     return Products(documents={"docs/negative-pressure.md": _relink(
@@ -425,7 +434,10 @@ TARGETS: dict[str, Target] = {t.name: t for t in [
     Target("analytic", "python -m mpsflow.studies.analytic --level coarse fine --out OUT "
            "--doc docs/analytic.md", ("docs/analytic.md",), _analytic,
            "about 10 min (1 thread; the fine standing waves take 2 min each)"),
-    Target("negative-pressure", "mpsflow study negative-pressure --workers 1",
+    Target("paper-fit", "mpsflow fit --out OUT --workers 2", ("docs/paper-fit.md",),
+           _paper_fit, "about 25 min (2 workers; resumes from OUT/paper-fit/evaluations)",
+           files=("docs/paper-fit.json",)),
+    Target("negative-pressure", "mpsflow study negative-pressure --preset paper --workers 1",
            ("docs/negative-pressure.md",), _negative_pressure,
            "52 s (1 worker); its tables are also checked by tests/test_sweep.py",
            checked=True, files=("docs/figures/negative-pressure/",)),

@@ -25,6 +25,7 @@ import h5py
 import numpy as np
 
 from ..config import load_case
+from ..errors import MPSFlowError
 from ..output import read_diagnostics
 from ..particles import FLUID
 from .sweep import plan_sweep, run_sweep, write_table
@@ -50,7 +51,80 @@ PAPER_SCHEME = {
 }
 
 
-def plan_study(out: Path, spacings=SPACINGS, radii=RADII, dts=DT_VALUES, dt_spacing=0.008):
+# Which radii follow re in a preset's Table-3 grid (a preset's ``study.radii``), as sweep keys.
+RADIUS_MODE_KEYS = {"all": "re", "ppe": "radii.laplacian",
+                    "ppe+gradient": "radii.gradient+radii.laplacian"}
+# How the as-written study counts; a preset's ``study`` table may say otherwise (the paper
+# preset says how the fit counted, see studies/paper_fit.py).
+DEFAULT_COUNT = {"radii": "all", "population": "fluid", "statistic": "at-end",
+                 "end_time": END_TIME}
+FIGURE3_TIMES = [0.02, 0.4, 0.8]  # the paper's Figure 3 (Table 1 case)
+
+
+def preset_count(preset: str) -> dict:
+    """How the study counts under ``preset``: its radius mode, population, statistic and the
+    end time of Table 3."""
+    from ..config import PRESETS
+
+    return {**DEFAULT_COUNT, **PRESETS[preset].get("study", {})}
+
+
+def plan_preset_groups(out: Path, preset: str, spacings, radii, dts, dt_spacing) -> dict:
+    """The Table-3 grid, the Figure-5 sweep and the Figure-3 dam break under ``preset``."""
+    count = preset_count(preset)
+    end = float(count["end_time"])
+    timing = {"output.interval": END_TIME, "output.figures": False}
+    return {
+        "preset-dt": plan_sweep("dam-break", {"time.dt": list(dts)}, out / f"{preset}-dt",
+                                {**timing, "particles.spacing": dt_spacing, "re": 2.1,
+                                 "time.end_time": END_TIME, "output.figure_times": [END_TIME]},
+                                preset=preset),
+        "preset-re": plan_sweep("dam-break", {"particles.spacing": list(spacings),
+                                              RADIUS_MODE_KEYS[count["radii"]]: list(radii)},
+                                out / f"{preset}-re",
+                                {**timing, "time.dt": 0.0005, "time.end_time": end,
+                                 "output.figure_times": [end],
+                                 **_re_overrides(count["radii"], 2.1)}, preset=preset),
+        "preset-fig3": plan_sweep("dam-break", {"time.end_time": [max(FIGURE3_TIMES)]},
+                                  out / f"{preset}-figure3",
+                                  {"output.figure_times": FIGURE3_TIMES, "re": 2.1},
+                                  preset=preset),
+    }
+
+
+def _re_overrides(mode: str, base: float) -> dict:
+    """The radii that stay at ``base`` in a radius mode (the others follow the grid)."""
+    keys = {"all": (), "ppe": ("radii.number_density", "radii.gradient"),
+            "ppe+gradient": ("radii.number_density",)}[mode]
+    return {k: base for k in keys}
+
+
+def _re_of(point: dict) -> float:
+    return next(v for k, v in point.items() if k != "particles.spacing")
+
+
+def counted_share(case_dir: Path, count: dict, end_time: float) -> float:
+    """The share of negative-pressure particles of one run under a count setting (the
+    population: fluid, fluid and wall, or inner fluid; and the statistic: at the end, the mean over the run,
+    or over its second half), from its diagnostics up to ``end_time``."""
+    columns = {"fluid": "neg_frac", "fluid+wall": "neg_frac_with_walls",
+               "inner": "neg_frac_inner"}
+    if count["population"] not in columns:
+        raise MPSFlowError(f"study.population = {count['population']!r}: the study counts "
+                           f"one of {', '.join(columns)}")
+    diag = read_diagnostics(case_dir)
+    column = columns[count["population"]]
+    steps = (diag["step"] > 0) & (diag["time"] <= end_time + 1e-9)
+    values = diag[column][steps]
+    if count["statistic"] == "at-end":
+        return float(values[-1])
+    if count["statistic"] == "time-mean":
+        return float(values.mean())
+    return float(values[len(values) // 2:].mean())
+
+
+def plan_study(out: Path, spacings=SPACINGS, radii=RADII, dts=DT_VALUES, dt_spacing=0.008,
+               preset: str | None = None):
     out = Path(out)
     groups = {
         "dt": plan_sweep("dam-break", {"time.dt": list(dts)}, out / "dt",
@@ -65,6 +139,8 @@ def plan_study(out: Path, spacings=SPACINGS, radii=RADII, dts=DT_VALUES, dt_spac
                              {**PAPER_SCHEME, "time.dt": 0.0005, "radii.number_density": 2.1,
                               "radii.gradient": 2.1}),
     }
+    if preset is not None:
+        groups.update(plan_preset_groups(out, preset, spacings, radii, dts, dt_spacing))
     return groups
 
 
@@ -242,16 +318,20 @@ def plot_study(out: Path, groups) -> list[Path]:
 
 
 def run_study(out: Path, workers: int = 2, scheduler: str | None = None, progress=None,
-              **plan) -> dict:
-    """Run (or resume) the whole study and write its tables, figures and report."""
+              preset: str | None = None, **plan) -> dict:
+    """Run (or resume) the whole study and write its tables, figures and report; ``preset``
+    adds its Table-3 grid, Figure-5 sweep and Figure-3 run beside the as-written ones."""
     out = Path(out)
-    groups = plan_study(out, **plan)
+    groups = plan_study(out, preset=preset, **plan)
     every = [c for cases in groups.values() for c in cases]
     results = run_sweep(every, out, workers=workers, scheduler=scheduler, progress=progress)
     by_name = {(str(c.directory)): r for c, r in zip(every, results)}
     for name, cases in groups.items():
-        write_table(out / name, [by_name[str(c.directory)] for c in cases], list(cases[0].point))
-    failed = [r for r in results if r.status == "failed"]
+        write_table(cases[0].directory.parent, [by_name[str(c.directory)] for c in cases],
+                    list(cases[0].point))
+    figure3 = {str(c.directory) for c in groups.get("preset-fig3", [])}
+    failed = [r for c, r in zip(every, results)
+              if r.status == "failed" and str(c.directory) not in figure3]
     if failed:
         return {"failed": [(r.name, r.message) for r in failed]}
     dt_rows = []
@@ -279,9 +359,191 @@ def run_study(out: Path, workers: int = 2, scheduler: str | None = None, progres
               "re_all": {f"{dl}_{r}": m for (dl, r), m in all_values.items()},
               "re_ppe": {f"{dl}_{r}": m for (dl, r), m in ppe_values.items()},
               "trends": trends, "figures": [str(p.relative_to(out)) for p in figures]}
+    startup = {"as written": start_up_diagnosis(
+        {**{k: v for k, v in PAPER_SCHEME.items()
+            if not k.startswith("output.") and k != "time.end_time"},
+         "particles.spacing": 0.008, "time.dt": 0.0005, "re": 2.1}, 20, (1, 2, 19, 20))}
+    result["start_up_series"] = startup["as written"]["series"]
+    preset_section = None
+    if preset is not None:
+        fig3_result = next(r for c, r in zip(every, results) if str(c.directory) in figure3)
+        preset_section = preset_results(out, groups, preset, all_values, dts, fig3_result)
+        result["preset"] = preset_section["result"]
     (out / "study.json").write_text(json.dumps(result, indent=2) + "\n")
     from .report import write_report
     write_report(out, dt_header, dt_rows, grid_matrix_md(all_values, spacings, radii),
                  grid_matrix_md(ppe_values, spacings, radii),
-                 (out / "diagnosis.md").read_text(), trends, figures)
+                 (out / "diagnosis.md").read_text(), trends, figures, preset_section,
+                 startup)
     return result
+
+
+def table3_rms(values: dict) -> float:
+    """rms difference [percentage points] of a Table-3 grid {(dL, re): share} to the paper."""
+    diffs = [100 * values[k] - PAPER_TABLE3[k] for k in PAPER_TABLE3]
+    return float(np.sqrt(np.mean(np.square(diffs))))
+
+
+def preset_results(out: Path, groups, preset: str, as_written: dict, as_written_dt: dict,
+                   fig3_result) -> dict:
+    """Tables, trends, depth histogram and Figure-3 maps of the preset's groups."""
+    count = preset_count(preset)
+    end = float(count["end_time"])
+    values = {(c.point["particles.spacing"], _re_of(c.point)):
+              counted_share(c.directory, count, end) for c in groups["preset-re"]}
+    dts = {c.case.time.dt: counted_share(c.directory, count, END_TIME)
+           for c in groups["preset-dt"]}
+    spacings = sorted({k[0] for k in values}, reverse=True)
+    radii = sorted({k[1] for k in values})
+    header = ["dL \\ re"] + [f"{r} dL (paper / as written / {preset})" for r in radii]
+    rows = [[dl] + [f"{PAPER_TABLE3.get((round(dl, 6), r), '–')} / "
+                    f"{100 * as_written[(dl, r)]['neg_frac']:.1f} / {100 * values[(dl, r)]:.1f}"
+                    for r in radii] for dl in spacings]
+    table = _md_table(header, rows)
+    (out / f"table3_{preset}.md").write_text(table)
+    dt_rows = [[dt, f"{100 * as_written_dt[dt]:.2f}", f"{100 * dts[dt]:.2f}"]
+               for dt in sorted(dts, reverse=True)]
+    dt_table = _md_table(["dt [s]", "as written [%]", f"{preset} [%]"], dt_rows)
+    smallest = dts[min(dts)]
+    trends = {
+        "re_largest_exceeds_smallest_at_every_dL": all(
+            values[(dl, max(radii))] > values[(dl, min(radii))] for dl in spacings),
+        "dt_smallest_is_largest": smallest > dts[max(dts)] and smallest >= max(dts.values()),
+    }
+    full = set(PAPER_TABLE3) <= {(round(k[0], 6), k[1]) for k in values}
+    rms = table3_rms({(round(k[0], 6), k[1]): v for k, v in values.items()}) if full else None
+    aw_rms = table3_rms({(round(k[0], 6), k[1]): m["neg_frac"]
+                         for k, m in as_written.items()}) if full else None
+    figures = out / "figures"
+    figures.mkdir(exist_ok=True)
+    depth_path = figures / f"depth_histogram_{preset}.png"
+    fig, shallow = depth_figure(groups["re-all"], groups["preset-re"], preset, end)
+    fig.savefig(depth_path, bbox_inches="tight")
+    fig3 = groups["preset-fig3"][0]
+    fig3_paths = []
+    stopped = fig3_result.status == "failed"
+    try:
+        from ..plotting import plot_pressure_maps, read_frames
+
+        frames = read_frames(fig3.directory)
+        times = [t for t in FIGURE3_TIMES if frames.times.size and t <= frames.times[-1] + 1e-9]
+        if times:
+            fig3_paths = plot_pressure_maps(fig3.directory, times, frames)
+    except MPSFlowError:
+        pass
+    surface_share = {}
+    try:
+        with h5py.File(fig3.directory / "frames.h5", "r") as f:
+            fluid = f["kind"][:] == FLUID
+            for k, t in enumerate(f["time"][:]):
+                if any(abs(t - want) < 1e-9 for want in FIGURE3_TIMES):
+                    surface_share[float(round(t, 6))] = float(f["surface"][k][fluid].mean())
+    except (OSError, KeyError):
+        pass
+    maps = []
+    for path in fig3_paths:
+        if path.name == "pressure_maps.png":  # into figures/, which the docs copy
+            import shutil
+
+            maps.append(Path(shutil.copyfile(path, figures / f"figure3_{preset}.png")))
+    return {"preset": preset, "count": count, "table": table, "dt_table": dt_table,
+            "trends": trends, "rms": rms, "as_written_rms": aw_rms, "depth_figure": depth_path,
+            "shallow": shallow, "figure3_surface_share": surface_share,
+            "figure3": maps[0] if maps else None,
+            "figure3_note": fig3_result.message if stopped else "",
+            "result": {"count": count, "rms": rms, "as_written_rms": aw_rms, "trends": trends,
+                       "table3": {f"{dl}_{r}": v for (dl, r), v in values.items()},
+                       "dt": {str(k): v for k, v in dts.items()}}}
+
+
+def depth_figure(as_written_cases, preset_cases, preset: str, end: float):
+    """Depth below the free surface of the negative-pressure fluid particles, all nine Table-3
+    cells pooled, as written (at 0.01 s) against the preset (at its end time): how the
+    negatives spread over the depths, and the share of the particles at each depth that are
+    negative. Returns the figure and, per label, the share of the negatives within two
+    layers of the surface."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax, ax_share) = plt.subplots(1, 2, figsize=(11, 3.8), dpi=120, layout="constrained")
+    edges = np.arange(0.5, 8.5)
+    shallow = {}
+    for cases, label, offset in ((as_written_cases, f"as written, t = {END_TIME} s", -0.2),
+                                 (preset_cases, f"{preset}, t = {end} s", 0.2)):
+        diags = [particle_diagnosis(c.directory) for c in cases]
+        depth = np.concatenate([np.clip(d["depth"], 0, 7) for d in diags])
+        negative = np.concatenate([d["pressure_raw"] < 0 for d in diags])
+        counts = np.histogram(depth[negative], bins=edges)[0]
+        every = np.histogram(depth, bins=edges)[0]
+        ax.bar(np.arange(1, 8) + offset, 100 * counts / max(counts.sum(), 1), width=0.4,
+               label=f"{label} ({counts.sum()} negative)")
+        ax_share.bar(np.arange(1, 8) + offset, 100 * counts / np.maximum(every, 1), width=0.4,
+                     label=label)
+        share = counts / np.maximum(every, 1)
+        shallow[label] = {"within_two": float(counts[:2].sum() / max(counts.sum(), 1)),
+                          "peak_depth": int(np.argmax(share)) + 1,
+                          "peak_share": float(share.max()), "deep_share": float(share[-1])}
+    for a in (ax, ax_share):
+        a.set_xticks(range(1, 8), ["1", "2", "3", "4", "5", "6", ">=7"])
+        a.set_xlabel("depth below the free surface [layers of dL]")
+    ax.set_ylabel("share of the negative particles [%]")
+    ax_share.set_ylabel("P < 0 at that depth [%]")
+    ax.legend(fontsize=8)
+    fig.suptitle("negative-pressure fluid particles, nine Table-3 cells pooled", fontsize=10)
+    return fig, shallow
+
+
+def start_up_diagnosis(overrides: dict, steps: int = 20, depth_steps=(1, 2)) -> dict:
+    """Why negatives sit deep: run one case in memory and record, per step, the share of
+    negative-pressure fluid particles; and at ``depth_steps``, per depth below the free
+    surface, how many fluid particles have a negative source b and a negative pressure.
+
+    b = rho gamma (n* - n0) / (dt^2 n0) is eq. (9)'s source for every source term that has
+    that part; depth is the distance to the nearest surface fluid particle in layers of l0."""
+    from scipy.spatial import cKDTree
+
+    from ..simulation import Simulation
+
+    case = load_case("dam-break", {**overrides, "time.end_time": steps * overrides["time.dt"],
+                                   "output.figures": False})
+    d = case.derived()
+    sim = Simulation(case, None, keep_history=False)
+    fluid = sim.particles.kind == FLUID
+    series, layers = [], {}
+
+    def record(s, stats) -> None:
+        p = s.particles
+        negative = fluid & (p.pressure_raw < 0.0)
+        series.append(float(negative.sum() / fluid.sum()))
+        if s.step_index in depth_steps:
+            pos = p.position[fluid]
+            top = p.surface[fluid] == 1
+            dist, _ = cKDTree(pos[top]).query(pos)
+            depth = np.minimum(np.rint(dist / d.spacing).astype(int), 6)
+            source = (case.physics.density * case.scheme.relaxation / case.time.dt ** 2
+                      * (p.number_density[fluid] / d.n0_number_density - 1.0))
+            rows = []
+            for k in range(1, 7):
+                at = depth == k
+                rows.append([int(at.sum()), int((at & (p.pressure_raw[fluid] < 0)).sum()),
+                             float(np.median(source[at])) if at.any() else 0.0])
+            layers[s.step_index] = rows
+
+    sim.callbacks.append(record)
+    sim.run()
+    return {"series": series, "layers": layers}
+
+
+def start_up_table(diag: dict) -> str:
+    """Per depth at each recorded step: particles, of them P < 0, and their median source b.
+    (The sign of b deep inside is round-off: n* equals n0 there to about 1e-13.)"""
+    header = ["depth [layers]"] + [f"step {k}: P<0 / particles, median b [Pa/m^2]"
+                                   for k in diag["layers"]]
+    rows = []
+    for i in range(6):
+        label = str(i + 1) if i < 5 else ">=6"
+        rows.append([label] + [f"{v[1]} / {v[0]}, {v[2]:.3g}" for v in
+                               (diag["layers"][k][i] for k in diag["layers"])])
+    return _md_table(header, rows)

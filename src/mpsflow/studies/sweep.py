@@ -349,6 +349,23 @@ def _children_ignore_sigint():
         signal.signal(signal.SIGINT, previous)
 
 
+def drain(futures, handle: Callable, give_up: Callable[[], bool]) -> list:
+    """Poll Dask futures until all are done, calling ``handle(future)`` for each as it
+    finishes; polling (not blocking on one) lets a stop signal be seen while every future is
+    still running. Stops early once ``give_up()`` is true; returns the futures not done."""
+    pending = list(futures)
+    while pending:
+        done = [f for f in pending if f.done()]
+        if not done:
+            _time.sleep(0.2)
+        pending = [f for f in pending if f not in done]
+        for future in done:
+            handle(future)
+        if pending and give_up():
+            break
+    return pending
+
+
 def _run_on_dask(args, workers, scheduler, state, report, stop: _SweepStop) -> None:
     from distributed import Client
 
@@ -364,30 +381,30 @@ def _run_on_dask(args, workers, scheduler, state, report, stop: _SweepStop) -> N
                    for i, a in enumerate(args)]
         index = {f.key: i for i, f in enumerate(futures)}
         state["running"] = min(len(futures), workers if scheduler is None else len(futures))
-        pending = list(futures)
         stopped_at = None
-        while pending:
-            # Poll, so that the signal flag is seen while every case is still running.
-            done = [f for f in pending if f.done()]
-            if not done:
-                _time.sleep(0.2)
-            pending = [f for f in pending if f not in done]
-            for future in done:
-                try:
-                    result = future.result()
-                except Exception as err:  # worker died
-                    i = index[future.key]
-                    result = CaseResult(args[i][2], args[i][3], "failed",
-                                        message=f"worker error: {err}")
-                report(result)
-                state["running"] = min(state["running"], state["total"] - state["done"])
-            if stop.signal is not None:
-                stopped_at = stopped_at or _time.monotonic()
-                # Queued cases return at once (they see the stop file); running ones within
-                # STOP_POLL_STEPS steps. A second signal, or a minute, ends the wait.
-                if stop.count > 1 or _time.monotonic() - stopped_at > 60:
-                    client.cancel(list(pending))
-                    break
+
+        def handle(future) -> None:
+            try:
+                result = future.result()
+            except Exception as err:  # worker died
+                i = index[future.key]
+                result = CaseResult(args[i][2], args[i][3], "failed",
+                                    message=f"worker error: {err}")
+            report(result)
+            state["running"] = min(state["running"], state["total"] - state["done"])
+
+        def give_up() -> bool:
+            nonlocal stopped_at
+            if stop.signal is None:
+                return False
+            stopped_at = stopped_at or _time.monotonic()
+            # Queued cases return at once (they see the stop file); running ones within
+            # STOP_POLL_STEPS steps. A second signal, or a minute, ends the wait.
+            return stop.count > 1 or _time.monotonic() - stopped_at > 60
+
+        pending = drain(futures, handle, give_up)
+        if pending:
+            client.cancel(pending)
     finally:
         client.close()
         if cluster is not None:
