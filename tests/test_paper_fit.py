@@ -209,3 +209,30 @@ def test_bad_fit_and_study_options_are_one_line_errors(tmp_path, args, message):
     assert r.returncode == 2
     assert message in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert not out.exists()  # nothing written
+
+
+def test_perturbation_moves_the_fluid_only_by_the_seeded_amount():
+    """Ensemble members: every fluid particle moves by at most perturbation * l0 per
+    coordinate, the walls not at all; the same seed gives the same particles, another seed
+    others; perturbation 0 is the exact lattice."""
+    from mpsflow.config import load_case
+    from mpsflow.geometry import build_geometry
+    from mpsflow.particles import FLUID
+
+    base = {"particles.spacing": 0.02}
+    exact = build_geometry(load_case("dam-break", base)).particles
+    member = {**base, "particles.perturbation": 1e-6, "particles.seed": 3}
+    one = build_geometry(load_case("dam-break", member)).particles
+    same = build_geometry(load_case("dam-break", member)).particles
+    other = build_geometry(load_case("dam-break", {**member, "particles.seed": 4})).particles
+    fluid = exact.kind == FLUID
+    moved = np.abs(one.position - exact.position)
+    assert np.all(moved[~fluid] == 0.0)
+    assert moved[fluid].max() <= 1e-6 * 0.02 and moved[fluid].max() > 0.5e-6 * 0.02
+    assert np.array_equal(one.position, same.position)
+    assert not np.array_equal(one.position, other.position)
+    run = {**pf.AS_WRITTEN_RUN, "seed": 2}
+    assert pf.run_key(run) != pf.run_key(pf.AS_WRITTEN_RUN)
+    o = pf.case_overrides(run, 0.01, 2.1, 0.0005, 0.01)
+    assert o["particles.perturbation"] == pf.PERTURBATION and o["particles.seed"] == 2
+    assert "particles.seed" not in pf.case_overrides(pf.AS_WRITTEN_RUN, 0.01, 2.1, 0.0005, 0.01)

@@ -19,6 +19,7 @@ from typer.testing import CliRunner
 from mpsflow import Simulation, load_case
 from mpsflow.cli import app
 from mpsflow.config import load_case_data
+from mpsflow.diagnostics import COLUMNS
 from mpsflow.errors import CaseError, SimulationError
 from mpsflow.particles import FLUID
 
@@ -163,7 +164,8 @@ def test_particles_leaving_the_domain_are_counted_not_deleted():
     k = int(np.flatnonzero(p.kind == FLUID)[-1])
     p.position[k] = [5.0, 0.3]
     sim.run()
-    assert all(r[-1] == 1 for r in sim.rows[1:])  # n_outside, every step
+    outside = COLUMNS.index("n_outside")
+    assert all(r[outside] == 1 for r in sim.rows[1:])  # every step
     assert p.count(FLUID) == 200
     assert sim.summary["fluid_outside_domain_max"] == 1
 

@@ -138,6 +138,11 @@ def test_paper_preset_is_the_fits_chosen_setting():
     fit = json.loads((Path(__file__).resolve().parents[1] / "docs" / "paper-fit.json").read_text())
     best = fit["paper_preset"]
     assert best["rms"] <= 10.0 and best["figure3_reached_s"] >= 0.8
+    # judged on its ensemble (fluid moved by up to 1e-6 l0), not on one run: every member
+    # within the 10 points and keeping both trends
+    ensemble = fit["ensemble"]
+    assert ensemble["members"] >= 4 and ensemble["rms_max"] <= 10.0
+    assert ensemble["re_trend"] == ensemble["dt_trend"] == ensemble["members"]
     wanted = case_overrides(best["run"], 0.01, 2.1, 0.0005, 0.01)
     from mpsflow.config import load_case
 

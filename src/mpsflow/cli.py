@@ -333,6 +333,9 @@ def fit(
     top: int = typer.Option(3, "--top", metavar="N",
                             help="settings of the coarse grid: the N strongest of the "
                             "sensitivity study (1 to 9)"),
+    members: int = typer.Option(8, "--members", metavar="N",
+                                help="perturbed runs of the chosen setting (its ensemble; "
+                                "1 or more)"),
     workers: int = WORKERS_OPTION,
     scheduler: Optional[str] = SCHEDULER_OPTION,
     quiet: bool = QUIET_OPTION,
@@ -343,19 +346,24 @@ def fit(
         _fail(f"--trials {trials}: expected 0 or more", EXIT_BAD_INPUT)
     if not 1 <= top <= 9:
         _fail(f"--top {top}: expected 1 to 9 (there are 9 run settings)", EXIT_BAD_INPUT)
+    if members < 1:
+        _fail(f"--members {members}: expected 1 or more", EXIT_BAD_INPUT)
     from .studies.paper_fit import run_fit
 
     try:
         result = run_fit(out, workers=workers, scheduler=scheduler, trials=trials, seed=seed,
-                         top=top, log=None if quiet else (lambda t: typer.echo(t, err=True)))
+                         top=top, members=members, log=None if quiet else (lambda t: typer.echo(t, err=True)))
     except RunInterrupted as err:
         _stopped(str(err))
     except MPSFlowError as err:
         _fail(str(err), EXIT_SIMULATION_FAILED)
     best = result["best"]
+    ens = result["ensemble"]
     typer.echo(f"best Table-3 rms {best['rms']:.2f} points "
                f"(as written {result['as_written']['rms']:.2f}); "
-               f"{result['flatness']['count']} full settings within 2 points")
+               f"{result['flatness']['count']} full settings within 2 points; the paper "
+               f"preset over {ens['members']} perturbed runs: {ens['rms_mean']:.2f} +- "
+               f"{ens['rms_std']:.2f}")
     typer.echo(f"report: {out / 'fit.md'}")
 
 

@@ -145,6 +145,13 @@ class ParticleSettings(_Section):
         2, description="layers of WALL particles (solved in the PPE)")
     boundary_layers: Optional[Annotated[int, Field(ge=1, le=12)]] = Field(
         None, description="all wall layers, WALL and DUMMY; default: from the largest radius")
+    # Ensemble members: a free-surface flow amplifies round-off, so a result is judged on
+    # runs whose fluid starts moved by a tiny seeded amount (issue 15).
+    perturbation: Annotated[float, Field(ge=0.0, le=0.01)] = Field(
+        0.0, description="move every fluid particle by up to this many l0 per coordinate at "
+        "t = 0 (uniform, seeded); 0: the exact lattice")
+    seed: Annotated[int, Field(ge=0)] = Field(
+        0, description="seed of the perturbation (an ensemble member's number)")
 
     @model_validator(mode="after")
     def _walls_fit(self) -> "ParticleSettings":

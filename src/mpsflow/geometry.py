@@ -18,7 +18,8 @@ code mps.c). The classifier works on a dense grid of the sites the bodies can re
 
 Particles are ordered fluid, walls, dummies, each by lattice index (x, then y, then z), then the
 particles of files and arrays. Positions are ``index * l0`` exactly, so a case built here gives
-bit for bit the particles of the former hand-written tank builders (tested).
+bit for bit the particles of the former hand-written tank builders (tested); an ensemble member
+(``particles.perturbation`` > 0) then moves every fluid particle by a seeded uniform amount.
 
 Bad geometry is a :class:`CaseError` naming the body: no particle at this l0, fluid overlapping
 a wall's inner layers, fluid with no wall beneath it (when there is gravity), overlapping file
@@ -345,6 +346,11 @@ def build_geometry(case: CaseConfig, arrays: dict[str, ParticleArrays] | None = 
             given = body.initial_velocity(pos[mine])
             if given is not None:
                 vel[mine] = given
+    if case.particles.perturbation > 0.0:  # an ensemble member (particles.seed)
+        fluid = kinds == FLUID
+        rng = np.random.default_rng(case.particles.seed)
+        pos[fluid] += case.particles.perturbation * l0 * rng.uniform(-1.0, 1.0,
+                                                                      pos[fluid].shape)
     particles = Particles(position=pos, velocity=vel, kind=kinds, body=body_of)
     moving = {n: np.flatnonzero(body_of == names.index(n))
               for n, b in bodies.items() if b.motion is not None}

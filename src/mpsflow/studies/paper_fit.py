@@ -87,9 +87,16 @@ AS_WRITTEN_COUNT = {k: v[0] for k, v in COUNT_SPACE.items()}
 
 
 # ---------------------------------------------------------------------- one evaluation
+# Ensemble members (a run setting with a "seed" > 0) move the fluid by up to this many l0.
+PERTURBATION = 1e-6
+
+
 def run_key(run: dict) -> str:
-    """A stable name for a run setting (its cache file)."""
-    text = json.dumps({k: run[k] for k in RUN_SPACE}, sort_keys=True)
+    """A stable name for a run setting (its cache file); an ensemble member's seed counts."""
+    named = {k: run[k] for k in RUN_SPACE}
+    if run.get("seed"):
+        named["seed"] = int(run["seed"])
+    text = json.dumps(named, sort_keys=True)
     return hashlib.sha1(text.encode()).hexdigest()[:12]
 
 
@@ -117,6 +124,9 @@ def case_overrides(run: dict, spacing: float, re: float, dt: float, end_time: fl
     }
     if total != "auto":
         out["particles.boundary_layers"] = int(total)
+    if run.get("seed"):
+        out["particles.perturbation"] = PERTURBATION
+        out["particles.seed"] = int(run["seed"])
     return out
 
 
@@ -410,8 +420,13 @@ def sensitivity(evaluate_many: Callable[[list[dict]], list[dict]], base_run: dic
         delta = abs(r["rms"] - base["rms"]) if math.isfinite(r["rms"]) else math.inf
         effect[r["setting"]] = max(effect.get(r["setting"], 0.0), delta)
     ranking = sorted(effect.items(), key=lambda kv: -kv[1])
+    dt_effect: dict[str, float] = {}
+    for r in rows:
+        delta = abs(r["delta_dt_contrast"]) if math.isfinite(r["delta_dt_contrast"]) else math.inf
+        dt_effect[r["setting"]] = max(dt_effect.get(r["setting"], 0.0), delta)
+    ranking_dt = sorted(dt_effect.items(), key=lambda kv: -kv[1])
     return {"base_run": base_run, "base_count": base_count, "base": _plain(base),
-            "rows": rows, "ranking": ranking}
+            "rows": rows, "ranking": ranking, "ranking_dt": ranking_dt}
 
 
 def _dt_contrast(s: dict) -> float:
@@ -545,6 +560,26 @@ def distinct_next_best(ranked: list[dict], n: int = 5) -> list[dict]:
     return out
 
 
+def ensemble_scores(evaluate_many, run: dict, count: dict, members: int) -> dict:
+    """The score of one full setting over ``members`` runs whose fluid starts moved by up to
+    :data:`PERTURBATION` l0 (seeds 1..members): a result that holds on one run only is
+    round-off luck. Mean, standard deviation and range of the rms; how many keep the trends."""
+    evaluations = evaluate_many([{**run, "seed": k} for k in range(1, members + 1)])
+    scores = [score(ev, count) for ev in evaluations]
+    rms = np.array([s["rms"] for s in scores])
+    return {"members": members, "perturbation_l0": PERTURBATION,
+            "rms": rms.tolist(), "rms_mean": float(rms.mean()),
+            "rms_std": float(rms.std(ddof=1)) if members > 1 else 0.0,
+            "rms_min": float(rms.min()), "rms_max": float(rms.max()),
+            "re_trend": sum(s["re_trend"] for s in scores),
+            "dt_trend": sum(s["dt_trend"] for s in scores),
+            "table_mean": {f"{dl}_{re}": float(np.mean([s["table"][(dl, re)] for s in scores]))
+                           for dl in SPACINGS for re in RADII},
+            "table_std": {f"{dl}_{re}": float(np.std([s["table"][(dl, re)] for s in scores],
+                                                     ddof=1)) if members > 1 else 0.0
+                          for dl in SPACINGS for re in RADII}}
+
+
 FIGURE3_TIMES = (0.02, 0.4, 0.8)  # the paper's Figure 3 (its Table-1 dam break)
 
 
@@ -559,7 +594,8 @@ def figure3_reach(run: dict) -> float:
 
 # ---------------------------------------------------------------------- the whole fit
 def run_fit(out: Path, workers: int = 2, scheduler: str | None = None, trials: int = 60,
-            seed: int = 1, top: int = 3, log: Callable[[str], None] | None = None) -> dict:
+            seed: int = 1, top: int = 3, members: int = 8,
+            log: Callable[[str], None] | None = None) -> dict:
     """Sensitivity around the as-written setting, the coarse grid of its ``top`` settings,
     the Optuna search, a one-at-a-time refinement of its best, the choice among ties (the
     Figure-3 run), and the sensitivity around the chosen setting; writes ``OUT/fit.json``
@@ -624,6 +660,8 @@ def run_fit(out: Path, workers: int = 2, scheduler: str | None = None, trials: i
                       tied[0])
         say(f"sensitivity around the chosen setting (rms {chosen['rms']:.2f})")
         around_best = sensitivity(evaluate_many, chosen["run"], chosen["count"])
+        say(f"ensemble of {members} perturbed runs of the chosen setting")
+        ensemble = ensemble_scores(evaluate_many, chosen["run"], chosen["count"], members)
     planned |= {run_key(r) for _, _, r in one_at_a_time(chosen["run"])}
     evaluations = [e for e in EvaluationStore(out).all() if e["key"] in planned]
     ranked = ranked_settings(evaluations)
@@ -642,6 +680,7 @@ def run_fit(out: Path, workers: int = 2, scheduler: str | None = None, trials: i
                   "figure3_reached_s": r["figure3_reached_s"]} for r in tied],
         "next_best": [{**r, "score": _plain(r["score"])} for r in distinct_next_best(ranked, 6)[1:]],
         "flatness": flatness(ranked),
+        "ensemble": ensemble,
         "trials": trials, "seed": seed, "grid": len(grid),
     }
     from ..output import write_json
@@ -668,7 +707,7 @@ def fit_report(result: dict) -> str:
     from .negative_pressure import _md_table
 
     best, aw = result["best"], result["as_written"]
-    strict = result["paper_preset"]
+    strict, ens = result["paper_preset"], result["ensemble"]
     rows = []
     for dl in SPACINGS:
         row = [dl]
@@ -702,8 +741,8 @@ def fit_report(result: dict) -> str:
               "yes" if r["re_trend"] else "no", "yes" if r["dt_trend"] else "no",
               _fmt(r["dt_contrast"], 2)] for r in rows])
 
-    def ranking(sens: dict) -> str:
-        return ", ".join(f"{n} ({_fmt(v, 1)})" for n, v in sens["ranking"])
+    def ranking(sens: dict, key: str = "ranking") -> str:
+        return ", ".join(f"{n} ({_fmt(v, 1)})" for n, v in sens[key])
 
     def without_effect(sens: dict) -> str:
         names = [n for n, v in sens["ranking"] if v == 0.0 and all(
@@ -738,6 +777,13 @@ The preset changes {_changes(strict['run'], strict['count'])}: Table-3 rms
 **{strict['rms']:.2f}** points, re trend {'yes' if strict['score']['re_trend'] else 'no'}, dt
 trend {'yes' if strict['score']['dt_trend'] else 'no'}.
 
+**On an ensemble.** {ens['members']} runs of the preset's setting whose fluid starts moved by
+up to {ens['perturbation_l0']:g} l0 (seeds 1 to {ens['members']}): Table-3 rms
+{ens['rms_mean']:.3f} ± {ens['rms_std']:.2g} points (mean ± standard deviation; range
+{ens['rms_min']:.3f} to {ens['rms_max']:.3f}); the re trend holds in {ens['re_trend']} and the dt
+trend in {ens['dt_trend']} of the {ens['members']} members. Within 0.01 s the flow has not yet
+amplified the perturbation beyond a particle or two per cell.
+
 Table 3, share of negative-pressure particles in % (best: the best setting above; paper
 preset: the best that counts only P < 0):
 
@@ -762,14 +808,19 @@ them):
 
 One setting changed at a time from the as-written setting (count: fluid particles at the end
 time 0.01 s). Ranked by the largest rms change of any value: {ranking(result['sensitivity_as_written'])}.
-"dt contrast": the Figure-5 share at dt = 0.0005 s minus the share at 0.01 s.
+A "–" marks a setting one of whose values leaves a cell without a share (its run stops
+before the end time read). "dt contrast": the Figure-5 share at dt = 0.0005 s minus the
+share at 0.01 s (the paper's
+Delta-t trend: positive). Ranked by the largest change of the dt contrast:
+{ranking(result['sensitivity_as_written'], 'ranking_dt')}.
 
 {sens_table(result['sensitivity_as_written'])}
 Settings without any effect on the shares here: {without_effect(result['sensitivity_as_written'])}.
 
 ## Sensitivity around the best setting
 
-Ranked: {ranking(result['sensitivity_best'])}. Settings without any effect on the shares
-around the best: {without_effect(result['sensitivity_best'])}.
+Ranked by the rms change: {ranking(result['sensitivity_best'])}. By the change of the dt
+contrast: {ranking(result['sensitivity_best'], 'ranking_dt')}. Settings without any effect on
+the shares around the best: {without_effect(result['sensitivity_best'])}.
 
 {sens_table(result['sensitivity_best'])}"""
