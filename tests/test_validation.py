@@ -78,3 +78,67 @@ def test_bad_reference_file(tmp_path):
                             text=True)
     assert result.returncode == 2 and "time, value" in result.stderr
     assert not (tmp_path / "v").exists()
+
+
+# ---------------------------------------------------------------------- ensembles (issue 15)
+def test_judge_reads_numbers_ranges_and_non_finite_values():
+    from mpsflow.studies.validation import judge
+
+    assert judge(0.3, 0.35) and judge(-0.3, 0.35) and not judge(0.36, 0.35)
+    assert judge(1.1, "0.7 .. 1.4") and not judge(1.5, "0.7 .. 1.4")
+    assert not judge(float("nan"), 0.35) and not judge("failed", "completes")
+
+
+def test_ensemble_rows_judge_the_mean_and_report_the_spread():
+    from mpsflow.errors import MPSFlowError
+    from mpsflow.studies.validation import ensemble_rows
+
+    def row(member, value, tol=0.35, quantity="front"):
+        from mpsflow.studies.validation import judge
+
+        return {"level": "coarse", "case": "dam-break", "quantity": quantity, "value": value,
+                "tolerance": tol, "passed": judge(value, tol), "member": member}
+
+    # one member misses, the mean passes: the ensemble passes, with the spread stated
+    rows = [row(1, 0.30), row(2, 0.40), row(3, 0.32)]
+    (out,) = ensemble_rows(rows, 3)
+    assert out["value"] == pytest.approx(np.mean([0.30, 0.40, 0.32]))
+    assert out["spread"] == pytest.approx(np.std([0.30, 0.40, 0.32], ddof=1))
+    assert out["range"] == "0.3 .. 0.4" and out["passed"] and out["members"] == 3
+    # the mean misses: the ensemble fails although one member passed
+    (out,) = ensemble_rows([row(1, 0.30), row(2, 0.45)], 2)
+    assert not out["passed"]
+    # a member whose run failed: the quantity lacks it, the row fails, the failure is listed
+    failed = {"level": "coarse", "case": "dam-break", "quantity": "run", "value": "failed",
+              "tolerance": "completes", "passed": False, "note": "diverged"}
+    out = ensemble_rows([row(1, 0.30), failed], 2)
+    assert not out[0]["passed"] and "1 failed" in out[0]["note"]
+    assert out[1]["quantity"] == "run" and not out[1]["passed"]
+    # a check whose own verdict another rule made: refused, not judged differently
+    odd = row(1, 0.30)
+    odd["passed"] = False
+    with pytest.raises(MPSFlowError, match="own verdict"):
+        ensemble_rows([odd], 1)
+
+
+def test_hydrostatic_ensemble_states_its_spread(tmp_path):
+    """A cheap ensemble in CI: the coarse tank at rest, 3 members. The members differ (the
+    perturbation is seeded by member), the row is their mean, the verdict is on the mean."""
+    from mpsflow.studies.validation import judge
+
+    summary = run_validation(tmp_path, "coarse", workers=1, checks=False,
+                             cases=["hydrostatic"], ensemble=3)
+    (row,) = summary["checks"]
+    members = [r for r in summary["member_checks"] if r["quantity"] == row["quantity"]]
+    values = [r["value"] for r in members]
+    assert sorted(r["member"] for r in members) == [1, 2, 3]
+    assert len(set(values)) == 3  # three different runs
+    assert row["value"] == pytest.approx(np.mean(values))
+    assert row["spread"] == pytest.approx(np.std(values, ddof=1))
+    assert row["passed"] == judge(row["value"], row["tolerance"])
+    assert summary["metrics"]["coarse"]["hydrostatic L2 (time mean)"] == pytest.approx(
+        np.mean(values))
+    report = (tmp_path / "validation.md").read_text()
+    assert "--ensemble 3" in report and "standard deviation" in report
+    for k in (1, 2, 3):
+        assert (tmp_path / "coarse" / "hydrostatic" / f"member-{k}" / "summary.json").is_file()

@@ -412,6 +412,13 @@ def validate(
         None, "--reference", metavar="FILE.csv",
         help="measured P1 series for the MARIN case: CSV with columns "
         "time, value as T = t sqrt(g/H) and p/(rho g H)"),
+    cases: Optional[str] = typer.Option(
+        None, "--cases", metavar="A,B,...",
+        help="only these validation cases (default: all; e.g. dam-break,hydrostatic)"),
+    ensemble: int = typer.Option(
+        1, "--ensemble", metavar="N",
+        help="runs per case whose fluid starts moved by up to 1e-6 l0 (seeds 1 to N); "
+        "each tolerance is judged on their mean, the spread is reported"),
     workers: int = WORKERS_OPTION,
     scheduler: Optional[str] = SCHEDULER_OPTION,
     quiet: bool = QUIET_OPTION,
@@ -422,16 +429,19 @@ def validate(
     if resolution not in LEVELS:
         _fail(f"--resolution {resolution}: expected one of {', '.join(LEVELS)}", EXIT_BAD_INPUT)
     _check_workers(workers)
+    names = [c.strip() for c in cases.split(",") if c.strip()] if cases is not None else None
+    if names is not None and not names:
+        _fail("--cases: no case named", EXIT_BAD_INPUT)
     try:
         if reference is not None:
             read_reference(reference)
-        total = len(plan_validation(out, resolution))
+        total = len(plan_validation(out, resolution, cases=names, ensemble=ensemble))
     except CaseError as err:
         _fail(str(err), EXIT_BAD_INPUT)
     try:
         summary = _run_with_progress(total, quiet, lambda cb: run_validation(
             out, resolution, workers=workers, scheduler=scheduler, reference=reference,
-            progress=cb))
+            progress=cb, cases=names, ensemble=ensemble))
     except RunInterrupted as err:
         _stopped(str(err))
     report = (out / "validation.md").read_text()

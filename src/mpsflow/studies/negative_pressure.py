@@ -105,8 +105,8 @@ def _re_of(point: dict) -> float:
 
 def counted_share(case_dir: Path, count: dict, end_time: float) -> float:
     """The share of negative-pressure particles of one run under a count setting (the
-    population: fluid, fluid and wall, or inner fluid; and the statistic: at the end, the mean over the run,
-    or over its second half), from its diagnostics up to ``end_time``."""
+    population: fluid, fluid and wall, or inner fluid; and the statistic: at the end, the mean
+    over the run, or over its second half), from its diagnostics up to ``end_time``."""
     columns = {"fluid": "neg_frac", "fluid+wall": "neg_frac_with_walls",
                "inner": "neg_frac_inner"}
     if count["population"] not in columns:

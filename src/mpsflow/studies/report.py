@@ -88,8 +88,9 @@ What this shows:
 
 * **At step 1 the negative pressure fills the column.** Only the layers just below the surface
   have a strongly negative source (depth 1 in the table: their n* is below n0 while above the
-  surface threshold, the paper's mechanism). Deeper, n* equals n0 to round-off, since one explicit step moves the
-  whole column down by the same g dt^2; the median b there is round-off. The pressure is
+  surface threshold, the paper's mechanism). Deeper, n* equals n0 to round-off, since one
+  explicit step moves the whole column down by the same g dt^2; the median b there is
+  round-off. The pressure is
   negative at every depth all the same. The Poisson equation spreads the sub-surface source
   over the whole column: the only Dirichlet condition (P = 0) is at the surface, and the walls,
   solved in the PPE, do not pin the level below. A negative source under the surface therefore

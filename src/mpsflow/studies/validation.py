@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -51,10 +52,52 @@ def level_names(resolution: str) -> list[str]:
     return order[: order.index(resolution) + 1]
 
 
-def plan_validation(out: Path, resolution: str, checks: bool = True) -> list[SweepCase]:
+# Ensemble members move the fluid by up to this many l0 at t = 0 (seeded by member number):
+# the free surface amplifies round-off, so a verdict must not rest on one run (issue 15).
+ENSEMBLE_PERTURBATION = 1e-6
+
+
+def case_names(checks: bool = True) -> list[str]:
+    """Every case ``validate`` knows: its own dam-break cases and the registered checks."""
+    return list(CASES) + ([c.name for c in registered_checks()] if checks else [])
+
+
+def _members(case: SweepCase, ensemble: int) -> list[SweepCase]:
+    """The ensemble of one planned run: itself when ``ensemble`` is 1, else members 1..N whose
+    fluid starts moved by up to ENSEMBLE_PERTURBATION l0 (``particles.seed`` = member)."""
+    if ensemble <= 1:
+        return [case]
+    out = []
+    for k in range(1, ensemble + 1):
+        member = case.case.with_overrides({"particles.perturbation": ENSEMBLE_PERTURBATION,
+                                           "particles.seed": k})
+        out.append(SweepCase(name=f"{case.name}/member-{k}", point={**case.point, "member": k},
+                             case=member, directory=case.directory / f"member-{k}"))
+    return out
+
+
+def plan_validation(out: Path, resolution: str, checks: bool = True,
+                    cases: list[str] | None = None, ensemble: int = 1) -> list[SweepCase]:
     """The runs of a validation: the dam-break cases above and, with ``checks``, every
-    registered check (sloshing, wave flumes, gate; :mod:`mpsflow.studies.checks`)."""
+    registered check (sloshing, wave flumes, gate; :mod:`mpsflow.studies.checks`); only
+    ``cases`` where given; each as an ensemble of ``ensemble`` perturbed members."""
+    from ..config import did_you_mean
+    from ..errors import CaseError
+
+    known = case_names(checks)
+    for name in cases or []:
+        if name not in known:
+            raise CaseError(f"--cases {name}: unknown validation case{did_you_mean(name, known)} "
+                            f"(available: {', '.join(known)})")
+    if ensemble < 1:
+        raise CaseError(f"--ensemble {ensemble}: expected 1 or more")
+    wanted = set(cases or known)
     out = Path(out)
+    planned = plan_all(out, resolution, checks)
+    return [m for c in planned if c.point["case"] in wanted for m in _members(c, ensemble)]
+
+
+def plan_all(out: Path, resolution: str, checks: bool = True) -> list[SweepCase]:
     cases = []
     for level in level_names(resolution):
         f = LEVELS[level]
@@ -128,29 +171,81 @@ def read_reference(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return data[:, 0], data[:, 1]
 
 
+def judge(value, tolerance) -> bool:
+    """The verdict of one quantity: |value| <= tolerance for a number, lo <= value <= hi for
+    a range "lo .. hi"; a value that is not finite fails. Every check's own rows follow this
+    rule (the ensemble verdict applies it to the mean; :func:`ensemble_rows` verifies that
+    it gives each member's own verdict)."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return False
+    if not np.isfinite(v):
+        return False
+    if isinstance(tolerance, str) and ".." in tolerance:
+        lo, hi = (float(x) for x in tolerance.split(".."))
+        return lo <= v <= hi
+    return abs(v) <= float(tolerance)
+
+
+def ensemble_rows(rows: list[dict], members: int) -> list[dict]:
+    """One row per (level, case, quantity) from the members' rows: the mean value, its
+    standard deviation and range, and the verdict on the mean. A quantity a member could not
+    score (its run failed) fails the row."""
+    from ..errors import MPSFlowError
+
+    groups: dict[tuple, list[dict]] = {}
+    for row in rows:
+        groups.setdefault((row["level"], row["case"], row["quantity"]), []).append(row)
+    out = []
+    for (level, case, quantity), group in groups.items():
+        if quantity == "run":  # a failed member
+            out.append({**group[0], "members": len(group), "spread": math.nan,
+                        "range": "–"})
+            continue
+        for row in group:
+            if judge(row["value"], row["tolerance"]) != bool(row["passed"]):
+                raise MPSFlowError(f"{case} {quantity}: the check's own verdict differs from "
+                                   "validation.judge; give the check a tolerance judge reads")
+        values = np.array([float(r["value"]) for r in group], dtype=float)
+        mean = float(values.mean())
+        spread = float(values.std(ddof=1)) if len(values) > 1 else 0.0
+        complete = len(group) == members
+        out.append({"level": level, "case": case, "quantity": quantity, "value": mean,
+                    "tolerance": group[0]["tolerance"], "spread": spread,
+                    "range": f"{values.min():.4g} .. {values.max():.4g}",
+                    "members": len(group), "member_values": values.tolist(),
+                    "passed": bool(complete and judge(mean, group[0]["tolerance"])),
+                    "note": group[0].get("note", "") if members == 1 else
+                    f"mean of {len(group)} members" + ("" if complete else
+                                                       f" ({members - len(group)} failed)")})
+    return out
+
+
 def run_validation(out: Path, resolution: str = "coarse", workers: int = 2,
                    scheduler: str | None = None, reference: Path | None = None,
-                   progress=None, checks: bool = True) -> dict:
+                   progress=None, checks: bool = True, cases: list[str] | None = None,
+                   ensemble: int = 1) -> dict:
     out = Path(out)
     ref = read_reference(reference) if reference is not None else None
-    planned = plan_validation(out, resolution, checks)
+    planned = plan_validation(out, resolution, checks, cases, ensemble)
     results = run_sweep(planned, out, workers=workers, scheduler=scheduler, progress=progress)
     checks: list[dict] = []
     extra = {check.name: check for check in registered_checks()}
     levels = level_names(resolution)
-    metrics: dict[str, dict] = {lv: {} for lv in levels}
+    member_metrics: dict[str, dict[str, list]] = {lv: {} for lv in levels}
     for c, r in zip(planned, results):
         level, name = c.point["level"], c.point["case"]
+        metrics = {lv: {} for lv in levels}
+        first = len(checks)
         if r.status == "failed":
             checks.append({"level": level, "case": name, "quantity": "run", "value": "failed",
                            "tolerance": "completes", "passed": False, "note": r.message})
-            continue
-        if name in extra:
+        elif name in extra:
             rows, values = extra[name].score(c.directory, c.case)
             checks += [{"level": level, "case": name, **row} for row in rows]
             metrics[level].update({f"{name} {k}": v for k, v in values.items()})
-            continue
-        if name in ("dam-break", "koshizuka-oka"):
+        elif name in ("dam-break", "koshizuka-oka"):
             errs = front_errors(c.directory)
             metrics[level][f"{name} front max abs(dZ)"] = max(errs.values())
             for key, err in errs.items():
@@ -178,9 +273,25 @@ def run_validation(out: Path, resolution: str = "coarse", workers: int = 2,
                 checks.append({"level": level, "case": name, "quantity": "P1 RMS vs reference",
                                "value": rms, "tolerance": P1_TOLERANCE,
                                "passed": rms <= P1_TOLERANCE})
-    summary = {"resolution": resolution, "checks": checks, "metrics": metrics,
+        for row in checks[first:]:
+            row["member"] = c.point.get("member", 0)
+        for key, value in metrics[level].items():
+            member_metrics[level].setdefault(key, []).append(value)
+    metrics = {lv: {k: float(np.mean(v)) for k, v in m.items()}
+               for lv, m in member_metrics.items()}
+    member_rows = checks
+    if ensemble > 1:
+        checks = ensemble_rows(member_rows, ensemble)
+    summary = {"resolution": resolution, "ensemble": ensemble, "cases": cases or [],
+               "perturbation_l0": ENSEMBLE_PERTURBATION if ensemble > 1 else 0.0,
+               "checks": checks, "metrics": metrics,
                "passed": all(ch["passed"] for ch in checks)}
+    if ensemble > 1:
+        summary["member_checks"] = member_rows
     (out / "validation.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
+    # The figures draw one run per case and level: member 1 of an ensemble.
+    drawn = [(c, r) for c, r in zip(planned, results) if c.point.get("member", 1) == 1]
+    planned, results = [c for c, _ in drawn], [r for _, r in drawn]
     figures = plot_validation(out, planned, results, ref)
     done = [(c.point["case"], (c.point["level"], c.case, c.directory))
             for c, r in zip(planned, results) if r.status != "failed"]
@@ -202,8 +313,11 @@ def plot_validation(out: Path, planned, results, ref) -> list[Path]:
     figs = out / "figures"
     figs.mkdir(exist_ok=True)
     ok = [(c, r) for c, r in zip(planned, results) if r.status != "failed"]
+    present = {c.point["case"] for c, _ in ok}  # --cases may leave some out: no empty figures
     written = []
     for name in ("dam-break", "koshizuka-oka"):
+        if name not in present:
+            continue
         fig, ax = plt.subplots(figsize=(6, 4.5), dpi=110)
         for series, marker in zip(martin_moyce_series(), "osd^"):
             ax.plot(series.T, series.Z, marker, mfc="none", ls="none", ms=5, label=series.label)
@@ -225,44 +339,46 @@ def plot_validation(out: Path, planned, results, ref) -> list[Path]:
         fig.savefig(path, bbox_inches="tight")
         plt.close(fig)
         written.append(path)
-    fig, ax = plt.subplots(figsize=(6, 4), dpi=110)
-    for c, _ in ok:
-        if c.point["case"] not in ("dam-break", "koshizuka-oka"):
-            continue
-        inst = _read_csv(c.directory / "instruments.csv")
-        a, g = c.case.column_width, c.case.physics.gravity_magnitude
-        ax.plot(inst["time"] * np.sqrt(g / a), inst["residual"] / (2 * a),
-                label=f"{c.point['case']} {c.point['level']}")
-    ax.set_xlabel(r"$t\sqrt{g/a}$")
-    ax.set_ylabel(r"residual column height $H/(2a)$")
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
-    path = figs / "residual_height.png"
-    fig.savefig(path, bbox_inches="tight")
-    plt.close(fig)
-    written.append(path)
-    fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
-    for c, _ in ok:
-        if c.point["case"] != "marin":
-            continue
-        T, p = p1_history(c.directory)
-        label = f"mpsflow {c.point['level']} (l0 = {c.case.particles.spacing:g} m)"
-        line, = ax.plot(T, p, lw=0.6, alpha=0.35)
-        # Running mean over Delta T = 0.1: the standard MPS pressure is spiky at impact.
-        width = max(1, int(round(0.1 / (T[1] - T[0])))) if T.size > 1 else 1
-        smooth = np.convolve(p, np.ones(width) / width, mode="same")
-        ax.plot(T, smooth, lw=1.8, color=line.get_color(), label=f"{label}, mean over dT = 0.1")
-    if ref is not None:
-        ax.plot(ref[0], ref[1], "k.", ms=3, label="reference")
-    ax.set_xlabel(r"$T = t\sqrt{g/H}$")
-    ax.set_ylabel(r"$p_{P1}/(\rho g H)$")
-    ax.set_title("MARIN dam break, sensor P1 (0.16 m above the bottom)")
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
-    path = figs / "marin_p1.png"
-    fig.savefig(path, bbox_inches="tight")
-    plt.close(fig)
-    written.append(path)
+    if present & {"dam-break", "koshizuka-oka"}:
+        fig, ax = plt.subplots(figsize=(6, 4), dpi=110)
+        for c, _ in ok:
+            if c.point["case"] not in ("dam-break", "koshizuka-oka"):
+                continue
+            inst = _read_csv(c.directory / "instruments.csv")
+            a, g = c.case.column_width, c.case.physics.gravity_magnitude
+            ax.plot(inst["time"] * np.sqrt(g / a), inst["residual"] / (2 * a),
+                    label=f"{c.point['case']} {c.point['level']}")
+        ax.set_xlabel(r"$t\sqrt{g/a}$")
+        ax.set_ylabel(r"residual column height $H/(2a)$")
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+        path = figs / "residual_height.png"
+        fig.savefig(path, bbox_inches="tight")
+        plt.close(fig)
+        written.append(path)
+    if "marin" in present:
+        fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
+        for c, _ in ok:
+            if c.point["case"] != "marin":
+                continue
+            T, p = p1_history(c.directory)
+            label = f"mpsflow {c.point['level']} (l0 = {c.case.particles.spacing:g} m)"
+            line, = ax.plot(T, p, lw=0.6, alpha=0.35)
+            # Running mean over Delta T = 0.1: the standard MPS pressure is spiky at impact.
+            width = max(1, int(round(0.1 / (T[1] - T[0])))) if T.size > 1 else 1
+            smooth = np.convolve(p, np.ones(width) / width, mode="same")
+            ax.plot(T, smooth, lw=1.8, color=line.get_color(), label=f"{label}, mean over dT = 0.1")
+        if ref is not None:
+            ax.plot(ref[0], ref[1], "k.", ms=3, label="reference")
+        ax.set_xlabel(r"$T = t\sqrt{g/H}$")
+        ax.set_ylabel(r"$p_{P1}/(\rho g H)$")
+        ax.set_title("MARIN dam break, sensor P1 (0.16 m above the bottom)")
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+        path = figs / "marin_p1.png"
+        fig.savefig(path, bbox_inches="tight")
+        plt.close(fig)
+        written.append(path)
     return written
 
 
@@ -271,9 +387,23 @@ def _fmt(v) -> str:
 
 
 def write_validation_report(out: Path, summary: dict, figures: list[Path]) -> Path:
-    rows = [[ch["level"], ch["case"], ch["quantity"], _fmt(ch["value"]), _fmt(ch["tolerance"]),
-             "pass" if ch["passed"] else "**FAIL**"] for ch in summary["checks"]]
-    errors = _md_table(["level", "case", "quantity", "value", "tolerance", "result"], rows)
+    ensemble = summary.get("ensemble", 1)
+    if ensemble > 1:
+        rows = [[ch["level"], ch["case"], ch["quantity"], _fmt(ch["value"]),
+                 _fmt(ch.get("spread", math.nan)), ch.get("range", "–"),
+                 _fmt(ch["tolerance"]), "pass" if ch["passed"] else "**FAIL**"]
+                for ch in summary["checks"]]
+        errors = _md_table(["level", "case", "quantity", f"mean of {ensemble}",
+                            "standard deviation", "range", "tolerance", "result"], rows)
+        errors = (f"Each value is the mean over an ensemble of {ensemble} runs whose fluid "
+                  f"starts moved by up to {summary['perturbation_l0']:g} l0 (seeds 1 to "
+                  f"{ensemble}); the verdict is on the mean; the figures show member 1.\n\n"
+                  + errors)
+    else:
+        rows = [[ch["level"], ch["case"], ch["quantity"], _fmt(ch["value"]),
+                 _fmt(ch["tolerance"]), "pass" if ch["passed"] else "**FAIL**"]
+                for ch in summary["checks"]]
+        errors = _md_table(["level", "case", "quantity", "value", "tolerance", "result"], rows)
     levels = list(summary["metrics"])
     names = sorted({k for m in summary["metrics"].values() for k in m})
     conv_rows = []
@@ -287,9 +417,12 @@ def write_validation_report(out: Path, summary: dict, figures: list[Path]) -> Pa
     convergence = _md_table(["quantity", *levels, "error shrinks with l0"], conv_rows)
     pictures = "\n\n".join(f"![{p.stem}](figures/{p.name})" for p in figures)
     verdict = "all tolerances met" if summary["passed"] else "**a tolerance was missed**"
+    command_tail = f" --ensemble {ensemble}" if ensemble > 1 else ""
+    if summary.get("cases"):
+        command_tail += f" --cases {','.join(summary['cases'])}"
     text = f"""# Validation report ({summary['resolution']})
 
-Generated by `mpsflow validate --resolution {summary['resolution']}` from the files of this run
+Generated by `mpsflow validate --resolution {summary['resolution']}{command_tail}` from the files of this run
 (`validation.json`, each case's `instruments.csv`). Result: {verdict}.
 
 Cases, metrics and tolerances are defined in `mpsflow/studies/validation.py`: the front is
