@@ -5,7 +5,8 @@ import json
 
 import pytest
 
-from mpsflow.studies.compare import FRONT_TOLERANCE, run_compare
+from mpsflow.experiments import FRONT_TOLERANCE
+from mpsflow.studies.compare import run_compare
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ import pytest
 
 from conftest import run_with_time_mean_pressure
 from mpsflow import Simulation, load_case
-from mpsflow.experiments import martin_moyce_series
+from mpsflow.experiments import FRONT_TIMES, FRONT_TOLERANCE, martin_moyce_series
 from mpsflow.particles import FLUID, WALL
 
 RHO, G = 1000.0, 9.8
@@ -21,18 +21,21 @@ def dam_break_run():
 
 
 def _front(sim):
-    rows = np.array([r[:4] for r in sim.rows])
+    """The one front every study scores: front_x_clean (experiments.FRONT_TIMES)."""
     a = sim.case.column_width
-    return rows[:, 0] * np.sqrt(2.0 * G / a), rows[:, 3] / a
+    t = np.array([r["time"] for r in sim.readings])
+    x = np.array([r["front_x_clean"] for r in sim.readings])
+    return t * np.sqrt(2.0 * G / a), x / a
 
 
-@pytest.mark.parametrize("T_check", [1.0, 1.5, 2.0, 2.5])
+@pytest.mark.parametrize("T_check", FRONT_TIMES)
 def test_front_within_tolerance_of_every_martin_moyce_set(dam_break_run, T_check):
     T, Z = _front(dam_break_run)
     assert T[0] == 0.0 and Z[0] == pytest.approx(1.0)
     z_sim = float(np.interp(T_check, T, Z))
     for series in martin_moyce_series():
-        assert abs(z_sim - float(series.at(T_check))) <= 0.35, (series.key, T_check, z_sim)
+        assert abs(z_sim - float(series.at(T_check))) <= FRONT_TOLERANCE, (
+            series.key, T_check, z_sim)
 
 
 def test_front_reaches_the_far_wall_and_stays_in_the_tank(dam_break_run):

@@ -68,3 +68,21 @@ def martin_moyce_series() -> list[FrontSeries]:
 
 def all_front_series() -> list[FrontSeries]:
     return [front_series(k) for k in _SERIES]
+
+
+# ---------------------------------------------------------------------- the front comparison
+# One front comparison for every study and test (issue 15): Z of the clean front (the
+# instrument front_x_clean, fluid particles with at least output.min_neighbours fluid
+# neighbours, so that droplets ahead of the surge do not count) against every Martin & Moyce
+# set at these T, with one tolerance on |dZ|. The experimental sets spread by about 3 %, and
+# simulated fronts typically lead them by up to about 20 % near Z = 1.5 because the gate's
+# opening is not modelled (mps-notes 2.1): 0.35 is 20 % of Z at T = 1.5 and 12 % at T = 2.5.
+FRONT_TIMES = (1.0, 1.5, 2.0, 2.5)
+FRONT_TOLERANCE = 0.35
+
+
+def front_errors(T: np.ndarray, Z: np.ndarray) -> dict[str, float]:
+    """Largest |dZ| over :data:`FRONT_TIMES` against each Martin & Moyce set (by key)."""
+    return {s.key: max(abs(float(np.interp(t, T, Z)) - float(s.at(t))) for t in FRONT_TIMES)
+            for s in martin_moyce_series()}
+

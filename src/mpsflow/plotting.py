@@ -28,7 +28,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .errors import CaseError  # noqa: E402
-from .experiments import all_front_series  # noqa: E402
+from .experiments import FRONT_TIMES, all_front_series  # noqa: E402
 from .output import read_diagnostics  # noqa: E402
 from .particles import DUMMY, FLUID, WALL  # noqa: E402
 
@@ -270,19 +270,30 @@ def is_dam_break(case) -> bool:
     return bool(lo[0] <= case.particles.spacing and hi[0] < wall_hi - 2 * case.particles.spacing)
 
 
+def front_history(run_dir: Path, case=None) -> tuple[np.ndarray, np.ndarray]:
+    """(T, Z) = (t sqrt(2 g / a), x_front / a) of a run: the one front every study scores,
+    the instrument ``front_x_clean`` (droplets ignored; see experiments.FRONT_TIMES)."""
+    from .config import load_case
+
+    run_dir = Path(run_dir)
+    case = case or load_case(run_dir / "case.toml")
+    a, g = case.column_width, case.physics.gravity_magnitude
+    data = np.genfromtxt(run_dir / "instruments.csv", delimiter=",", names=True)
+    time, front = np.atleast_1d(data["time"]), np.atleast_1d(data["front_x_clean"])
+    return time * np.sqrt(2.0 * g / a), front / a
+
+
 def front_curve(run_dir: Path) -> tuple[np.ndarray, np.ndarray] | None:
-    """(T, Z) of a dam-break run, or None for other cases."""
+    """(T, Z) of a dam-break run (:func:`front_history`), or None for other cases."""
     from .config import load_case
 
     case = load_case(Path(run_dir) / "case.toml")
     if not is_dam_break(case):
         return None
-    a, g = case.column_width, case.physics.gravity_magnitude
-    diag = read_diagnostics(run_dir)
-    return diag["time"] * np.sqrt(2.0 * g / a), diag["front_x"] / a
+    return front_history(run_dir, case)
 
 
-COMPARISON_TIMES = (1.0, 1.5, 2.0, 2.5)
+COMPARISON_TIMES = FRONT_TIMES
 
 
 def write_front_comparison(run_dir: Path, T: np.ndarray, Z: np.ndarray) -> Path:

@@ -29,16 +29,16 @@ import h5py
 import numpy as np
 
 from ..config import apply_overrides, load_case_data, validate_case
-from ..experiments import martin_moyce_series
+from ..experiments import front_errors
 from ..particles import FLUID
-from .negative_pressure import RADII, SPACINGS, _md_table
+from .negative_pressure import RADII, SPACINGS
+from .tables import md_table as _md_table
 from .sweep import SweepCase, run_sweep
 
 DEFAULT_PRESETS = ["standard", "textbook", "tanaka-masunaga", "khayyer-gotoh",
                    "truncation-aware"]
 HYDRO_END, HYDRO_SETTLED = 1.0, 0.5
 DAM_END = 0.3
-FRONT_TOLERANCE = 0.35  # the core tests' Martin & Moyce tolerance
 
 
 def _case(builtin: str, preset: str, overrides: dict):
@@ -112,15 +112,11 @@ def hydrostatic_metrics(directory: Path) -> dict:
 
 def dam_break_metrics(directory: Path) -> dict:
     from ..config import load_case
-    from ..output import read_diagnostics
+    from ..plotting import front_history  # matplotlib: only when a dam break is scored
 
     case = load_case(directory / "case.toml")
-    a, g, rho = case.column_width, case.physics.gravity_magnitude, case.physics.density
-    diag = read_diagnostics(directory)
-    T = diag["time"] * np.sqrt(2 * g / a)
-    Z = diag["front_x"] / a
-    errors = [abs(float(np.interp(tc, T, Z)) - float(s.at(tc)))
-              for s in martin_moyce_series() for tc in (1.0, 1.5, 2.0, 2.5)]
+    g, rho = case.physics.gravity_magnitude, case.physics.density
+    errors = list(front_errors(*front_history(directory, case)).values())
     l0 = case.particles.spacing
     with h5py.File(directory / "frames.h5", "r") as f:
         t = f["time"][:]

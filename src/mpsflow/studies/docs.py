@@ -230,7 +230,7 @@ def front_table(csv_path: Path) -> str:
     """The README's front table from a dam-break run's ``front_comparison.csv``."""
     import csv
 
-    from .negative_pressure import _md_table
+    from .tables import md_table as _md_table
 
     rows = list(csv.DictReader(open(csv_path, newline="")))
     header = ["T = t√(2g/a)", *[f"{float(r['T']):.1f}" for r in rows]]
@@ -259,8 +259,8 @@ def paper_gate_tables(result: dict) -> tuple[str, str]:
     """docs/gate.md's two tables of ``gate.paper_gate_fronts``: Z at T = 1 ... 2.5 per run,
     and abs(dZ) per Martin & Moyce series and run (its max in brackets)."""
     from ..experiments import martin_moyce_series
-    from .negative_pressure import _md_table
-    from .validation import FRONT_TIMES
+    from .tables import md_table as _md_table
+    from ..experiments import FRONT_TIMES
 
     series = martin_moyce_series()
     times = ", ".join(f"{t:g}" for t in FRONT_TIMES)
@@ -295,7 +295,7 @@ def lattice_table() -> str:
     import math
 
     from ..lattice import lattice_sums
-    from .negative_pressure import _md_table
+    from .tables import md_table as _md_table
 
     rows = []
     for re_ in (2.1, 3.1, 4.1):
@@ -312,7 +312,7 @@ def count_table() -> str:
     """docs/3d.md's particle counts of ``dam-break-3d`` per spacing."""
     from ..config import load_case
     from ..geometry import build_geometry
-    from .negative_pressure import _md_table
+    from .tables import md_table as _md_table
 
     rows = []
     for l0 in COUNT_SPACINGS:
@@ -337,7 +337,7 @@ def _repo_root() -> Path:
 
 def geometry_bench_table(rows: list[dict]) -> str:
     """The README's table of case builds, from ``geometry.json``."""
-    from .negative_pressure import _md_table
+    from .tables import md_table as _md_table
 
     labels = {"polygon-2d": "2D: polygon water, polygon reef, open tank",
               "stl-3d": "3D: STL water (icosphere), STL box, open tank"}
@@ -374,7 +374,7 @@ def _bench(name: str, sizes: list[str] | None, steps: int, warmup: int):
 def bench_table(rows: list[dict]) -> str:
     """The README's speed table from the rows of ``bench-2d.json`` and ``bench-3d.json``:
     bytes/particle is shown where the particles dominate the memory (100,000 or more)."""
-    from .negative_pressure import _md_table
+    from .tables import md_table as _md_table
 
     body = []
     for r in rows:

@@ -354,12 +354,12 @@ PAPER_GATE_SPEED = 5.61
 def paper_gate_fronts(out: Path, speeds: tuple[float, ...] = (PAPER_GATE_SPEED,)) -> dict:
     """Martin & Moyce front errors of the built-in ``dam-break`` and of
     ``dam-break-paper-gate`` at each gate speed, at validation's coarse level (l0 = 0.025,
-    dt = 0.001, 0.3 s). Returns {run label: {"max": validation.front_errors (the max over
+    dt = 0.001, 0.3 s). Returns {run label: {"max": experiments.front_errors (the max over
     T = 1, 1.5, 2, 2.5 per series), "at": {series: [abs(dZ) at each T]}}}."""
     from ..config import load_case
-    from ..experiments import martin_moyce_series
+    from ..experiments import FRONT_TIMES, front_errors, martin_moyce_series
+    from ..plotting import front_history
     from ..simulation import Simulation
-    from .validation import FRONT_TIMES, _read_csv, front_errors
 
     out = Path(out)
     common = {"particles.spacing": PAPER_L0, "time.dt": PAPER_DT, "time.end_time": PAPER_END,
@@ -373,12 +373,10 @@ def paper_gate_fronts(out: Path, speeds: tuple[float, ...] = (PAPER_GATE_SPEED,)
         directory = out / f"run{i}"
         case = load_case(name, {**common, **extra})
         Simulation(case, output_dir=directory, force=True).run()
-        a, g = case.column_width, case.physics.gravity_magnitude
-        inst = _read_csv(directory / "instruments.csv")
-        T, Z = inst["time"] * np.sqrt(2 * g / a), inst["front_x_clean"] / a
+        T, Z = front_history(directory, case)
         at = {s.key: [abs(float(np.interp(t, T, Z)) - float(s.at(t))) for t in FRONT_TIMES]
               for s in martin_moyce_series()}
-        result[label] = {"max": front_errors(directory), "at": at,
+        result[label] = {"max": front_errors(T, Z), "at": at,
                          "Z": [float(np.interp(t, T, Z)) for t in FRONT_TIMES]}
     return result
 
@@ -422,7 +420,7 @@ def _main(argv: list[str] | None = None) -> None:
             print(f"{key}: {value:.3f}")
         return
     result = paper_gate_fronts(args.out, tuple(args.speed or (PAPER_GATE_SPEED,)))
-    from .validation import FRONT_TIMES
+    from ..experiments import FRONT_TIMES
 
     from ..experiments import martin_moyce_series
 

@@ -16,8 +16,6 @@ n*/n0, the source term b = rho gamma (n* - n0)/(dt^2 n0) and the depth below the
 
 from __future__ import annotations
 
-import csv
-import re
 import json
 from pathlib import Path
 
@@ -29,6 +27,7 @@ from ..errors import MPSFlowError
 from ..output import read_diagnostics
 from ..particles import FLUID
 from .sweep import plan_sweep, run_sweep, write_table
+from .tables import md_table as _md_table, write_csv as _write_csv
 
 END_TIME = 0.01
 DT_VALUES = [0.01, 0.005, 0.001, 0.0005]
@@ -178,22 +177,6 @@ def case_metrics(case_dir: Path) -> dict:
             "p_min": float(diag["p_min"][-1]), "steps": int(diag["step"][-1])}
 
 
-def _md_table(header: list[str], rows: list[list]) -> str:
-    def cell(value) -> str:  # a bare | in a cell (|H - H_lin|) would split it in two
-        return re.sub(r"(?<!\\)\|", r"\\|", str(value))
-
-    lines = ["| " + " | ".join(cell(h) for h in header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in rows]
-    return "\n".join(lines) + "\n"
-
-
-def _write_csv(path: Path, header: list[str], rows: list[list]) -> None:
-    with open(path, "w", newline="") as handle:
-        w = csv.writer(handle)
-        w.writerow(header)
-        w.writerows(rows)
-
-
 def grid_tables(out: Path, group: str, cases, radius_key: str) -> tuple[list, dict]:
     """Rows of the re x dL table: ours (end, inner, time mean) next to the paper's value."""
     rows, values = [], {}
@@ -300,7 +283,11 @@ def plot_study(out: Path, groups) -> list[Path]:
             kind = f["kind"][:]
             pos = f["position"][-1]
             pres = f["pressure_raw"][-1]
-        box = (pos[:, 0] < 0.32) & (pos[:, 1] < 0.56)
+        # Zoom on the water: its initial box and the walls' first layers around it (at
+        # 0.01 s it has not moved), whatever the axes of the case.
+        lo, hi = c.case.fluid_extent()
+        margin = 3 * c.case.particles.spacing
+        box = np.all((pos >= np.asarray(lo) - margin) & (pos <= np.asarray(hi) + margin), axis=1)
         fig, ax = plt.subplots(figsize=(4.5, 6), dpi=120)
         sc = draw_pressure(ax, pos[box], kind[box], pres[box], c.case.particles.spacing,
                            title=f"dt = {c.case.time.dt} s, t = {END_TIME} s")
@@ -534,16 +521,3 @@ def start_up_diagnosis(overrides: dict, steps: int = 20, depth_steps=(1, 2)) -> 
     sim.callbacks.append(record)
     sim.run()
     return {"series": series, "layers": layers}
-
-
-def start_up_table(diag: dict) -> str:
-    """Per depth at each recorded step: particles, of them P < 0, and their median source b.
-    (The sign of b deep inside is round-off: n* equals n0 there to about 1e-13.)"""
-    header = ["depth [layers]"] + [f"step {k}: P<0 / particles, median b [Pa/m^2]"
-                                   for k in diag["layers"]]
-    rows = []
-    for i in range(6):
-        label = str(i + 1) if i < 5 else ">=6"
-        rows.append([label] + [f"{v[1]} / {v[0]}, {v[2]:.3g}" for v in
-                               (diag["layers"][k][i] for k in diag["layers"])])
-    return _md_table(header, rows)

@@ -567,7 +567,11 @@ def ensemble_scores(evaluate_many, run: dict, count: dict, members: int) -> dict
     evaluations = evaluate_many([{**run, "seed": k} for k in range(1, members + 1)])
     scores = [score(ev, count) for ev in evaluations]
     rms = np.array([s["rms"] for s in scores])
+    first = evaluations[0]["cells"]
+    differ = max((abs(a - b) for ev in evaluations[1:] for name, cell in ev["cells"].items()
+                  for a, b in zip(cell["neg_fluid"], first[name]["neg_fluid"])), default=0)
     return {"members": members, "perturbation_l0": PERTURBATION,
+            "largest_count_difference": int(differ),
             "rms": rms.tolist(), "rms_mean": float(rms.mean()),
             "rms_std": float(rms.std(ddof=1)) if members > 1 else 0.0,
             "rms_min": float(rms.min()), "rms_max": float(rms.max()),
@@ -705,7 +709,7 @@ def _fmt(value: float, digits: int = 1) -> str:
 
 def fit_report(result: dict) -> str:
     """The fit's Markdown report, from ``fit.json``."""
-    from .negative_pressure import _md_table
+    from .tables import md_table as _md_table
 
     best, aw = result["best"], result["as_written"]
     strict, ens = result["paper_preset"], result["ensemble"]
@@ -784,8 +788,9 @@ trend {'yes' if strict['score']['dt_trend'] else 'no'}.
 up to {ens['perturbation_l0']:g} l0 (seeds 1 to {ens['members']}): Table-3 rms
 {ens['rms_mean']:.3f} ± {ens['rms_std']:.2g} points (mean ± standard deviation; range
 {ens['rms_min']:.3f} to {ens['rms_max']:.3f}); the re trend holds in {ens['re_trend']} and the dt
-trend in {ens['dt_trend']} of the {ens['members']} members. Within 0.01 s the flow has not yet
-amplified the perturbation beyond a particle or two per cell.
+trend in {ens['dt_trend']} of the {ens['members']} members. Their per-step counts of negative
+particles differ from member 1's by at most {ens.get('largest_count_difference', '–')} particles
+in any cell.
 
 Table 3, share of negative-pressure particles in % (best: the best setting above; paper
 preset: the best that counts only P < 0):

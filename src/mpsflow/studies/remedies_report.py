@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .compare import FRONT_TOLERANCE
+from ..experiments import FRONT_TOLERANCE
 
 DESCRIPTIONS = {
     "standard": "the paper's method as written: eq. (9) with gamma = 1, kappa = 0, eq. (6) "

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from .negative_pressure import _md_table
+from .tables import md_table as _md_table
 
 
 def preset_text(out: Path, section: dict) -> str:
@@ -65,11 +65,22 @@ The paper's Figure 3 (its Table-1 dam break: dL = 0.025 m, re = 2.1 dL, dt = 0.0
 """
 
 
+def start_up_table(diag: dict) -> str:
+    """Per depth at each recorded step: particles, of them P < 0, and their median source b.
+    (The sign of b deep inside is round-off: n* equals n0 there to about 1e-13.)"""
+    header = ["depth [layers]"] + [f"step {k}: P<0 / particles, median b [Pa/m^2]"
+                                   for k in diag["layers"]]
+    rows = []
+    for i in range(6):
+        label = str(i + 1) if i < 5 else ">=6"
+        rows.append([label] + [f"{v[1]} / {v[0]}, {v[2]:.3g}" for v in
+                               (diag["layers"][k][i] for k in diag["layers"])])
+    return _md_table(header, rows)
+
+
 def start_up_text(startup: dict) -> str:
     """The section on why the negatives sit deep: the step-by-step share and, per depth, the
     negatives and the source term at the first steps and at 0.01 s."""
-    from .negative_pressure import start_up_table
-
     diag = startup["as written"]
     series = [100 * v for v in diag["series"]]
     odd = sum(series[0::2]) / len(series[0::2])

@@ -25,15 +25,14 @@ from pathlib import Path
 import numpy as np
 
 from ..config import load_case
-from ..experiments import martin_moyce_series
+from .. import experiments
+from ..experiments import FRONT_TOLERANCE, martin_moyce_series
 from .checks import registered_checks
 from .compare import hydrostatic_metrics
-from .negative_pressure import _md_table
+from .tables import md_table as _md_table
 from .sweep import SweepCase, run_sweep
 
 LEVELS = {"coarse": 1, "medium": 2, "fine": 4}
-FRONT_TIMES = (1.0, 1.5, 2.0, 2.5)
-FRONT_TOLERANCE = 0.35
 HYDRO_TOLERANCE = 0.05
 P1_TOLERANCE = 0.25
 HYDROSTATIC_PRESET = "truncation-aware"  # RMS of p/(rho g H) against a reference series, when one is given
@@ -138,13 +137,11 @@ def _read_csv(path: Path) -> dict[str, np.ndarray]:
 
 
 def front_errors(directory: Path) -> dict[str, float]:
-    case = load_case(directory / "case.toml")
-    a, g = case.column_width, case.physics.gravity_magnitude
-    inst = _read_csv(directory / "instruments.csv")
-    T = inst["time"] * np.sqrt(2 * g / a)
-    Z = inst["front_x_clean"] / a
-    return {s.key: max(abs(float(np.interp(t, T, Z)) - float(s.at(t))) for t in FRONT_TIMES)
-            for s in martin_moyce_series()}
+    """The run's front (plotting.front_history) against every Martin & Moyce set
+    (experiments.front_errors)."""
+    from ..plotting import front_history
+
+    return experiments.front_errors(*front_history(directory))
 
 
 def p1_history(directory: Path) -> tuple[np.ndarray, np.ndarray]:

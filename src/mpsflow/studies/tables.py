@@ -1,0 +1,24 @@
+"""What the studies share for their reports: Markdown tables and CSV files."""
+
+from __future__ import annotations
+
+import csv
+import re
+from pathlib import Path
+
+
+def md_table(header: list[str], rows: list[list]) -> str:
+    """A Markdown table; a bare ``|`` inside a cell is escaped."""
+    def cell(value) -> str:  # a bare | in a cell (|H - H_lin|) would split it in two
+        return re.sub(r"(?<!\\)\|", r"\\|", str(value))
+
+    lines = ["| " + " | ".join(cell(h) for h in header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def write_csv(path: Path, header: list[str], rows: list[list]) -> None:
+    with open(path, "w", newline="") as handle:
+        w = csv.writer(handle)
+        w.writerow(header)
+        w.writerows(rows)
