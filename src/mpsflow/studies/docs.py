@@ -435,7 +435,8 @@ TARGETS: dict[str, Target] = {t.name: t for t in [
            "--doc docs/analytic.md", ("docs/analytic.md",), _analytic,
            "about 10 min (1 thread; the fine standing waves take 2 min each)"),
     Target("paper-fit", "mpsflow fit --out OUT --workers 2", ("docs/paper-fit.md",),
-           _paper_fit, "about 25 min (2 workers; resumes from OUT/paper-fit/evaluations)",
+           _paper_fit, "1,749 s of evaluations, about 15 min on 2 workers; a rerun resumes "
+           "from OUT/paper-fit/evaluations (22 s when all are cached)",
            files=("docs/paper-fit.json",)),
     Target("negative-pressure", "mpsflow study negative-pressure --preset paper --workers 1",
            ("docs/negative-pressure.md",), _negative_pressure,
