@@ -118,7 +118,7 @@ def test_one_at_a_time_changes_exactly_one_setting():
 def test_the_cache_resumes_without_running_again(tmp_path, monkeypatch):
     calls = []
 
-    def fake_evaluate(run, longest_end=None, threads=1):
+    def fake_evaluate(run, longest_end=None):
         calls.append(pf.run_key(run))
         return {"run": run, "key": pf.run_key(run), "cells": {}, "seconds": 0.0}
 

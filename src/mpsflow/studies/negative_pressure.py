@@ -143,10 +143,24 @@ def plan_study(out: Path, spacings=SPACINGS, radii=RADII, dts=DT_VALUES, dt_spac
     return groups
 
 
-def particle_diagnosis(case_dir: Path) -> dict[str, np.ndarray]:
-    """Per fluid particle at the final frame: raw P, n*/n0, source b, surface flag, depth."""
+def depth_in_layers(position: np.ndarray, top: np.ndarray, spacing: float) -> np.ndarray:
+    """Depth below the free surface of each particle: the distance to the nearest particle of
+    ``top`` (the surface fluid particles), in layers of l0; -1 everywhere without a surface."""
     from scipy.spatial import cKDTree
 
+    if not top.any():
+        return np.full(position.shape[0], -1)
+    dist, _ = cKDTree(position[top]).query(position)
+    return np.rint(dist / spacing).astype(int)
+
+
+def standard_source(case, n_ratio: np.ndarray) -> np.ndarray:
+    """b = rho gamma (n* - n0) / (dt^2 n0), the density part of eq. (9)'s source."""
+    return case.physics.density * case.scheme.relaxation / case.time.dt ** 2 * (n_ratio - 1.0)
+
+
+def particle_diagnosis(case_dir: Path) -> dict[str, np.ndarray]:
+    """Per fluid particle at the final frame: raw P, n*/n0, source b, surface flag, depth."""
     case = load_case(case_dir / "case.toml")
     d = case.derived()
     with h5py.File(case_dir / "frames.h5", "r") as f:
@@ -157,13 +171,8 @@ def particle_diagnosis(case_dir: Path) -> dict[str, np.ndarray]:
         n = f["number_density"][-1][fluid]
         surface = f["surface"][-1][fluid]
     ratio = n / d.n0_number_density
-    source = (case.physics.density * case.scheme.relaxation
-              / (case.time.dt ** 2) * (ratio - 1.0))
-    if surface.any():
-        dist, _ = cKDTree(pos[surface == 1]).query(pos)
-        depth = np.rint(dist / case.particles.spacing).astype(int)
-    else:
-        depth = np.full(pos.shape[0], -1)
+    source = standard_source(case, ratio)
+    depth = depth_in_layers(pos, surface == 1, case.particles.spacing)
     return {"pressure_raw": p_raw, "n_ratio": ratio, "source": source, "surface": surface,
             "depth": depth, "position": pos}
 
@@ -331,7 +340,7 @@ def run_study(out: Path, workers: int = 2, scheduler: str | None = None, progres
     (out / "dt_sweep.md").write_text(_md_table(dt_header, dt_rows))
     all_rows, all_values = grid_tables(out, "re-all", groups["re-all"], "re")
     ppe_rows, ppe_values = grid_tables(out, "re-ppe", groups["re-ppe"], "radii.laplacian")
-    diag_rows = diagnosis_table(out, groups["re-all"], "re")
+    diagnosis_table(out, groups["re-all"], "re")
     figures = plot_study(out, groups)
     spacings = sorted({c.point["particles.spacing"] for c in groups["re-all"]}, reverse=True)
     radii = sorted({c.point["re"] for c in groups["re-all"]})
@@ -489,8 +498,6 @@ def start_up_diagnosis(overrides: dict, steps: int = 20, depth_steps=(1, 2)) -> 
 
     b = rho gamma (n* - n0) / (dt^2 n0) is eq. (9)'s source for every source term that has
     that part; depth is the distance to the nearest surface fluid particle in layers of l0."""
-    from scipy.spatial import cKDTree
-
     from ..simulation import Simulation
 
     case = load_case("dam-break", {**overrides, "time.end_time": steps * overrides["time.dt"],
@@ -505,12 +512,9 @@ def start_up_diagnosis(overrides: dict, steps: int = 20, depth_steps=(1, 2)) -> 
         negative = fluid & (p.pressure_raw < 0.0)
         series.append(float(negative.sum() / fluid.sum()))
         if s.step_index in depth_steps:
-            pos = p.position[fluid]
-            top = p.surface[fluid] == 1
-            dist, _ = cKDTree(pos[top]).query(pos)
-            depth = np.minimum(np.rint(dist / d.spacing).astype(int), 6)
-            source = (case.physics.density * case.scheme.relaxation / case.time.dt ** 2
-                      * (p.number_density[fluid] / d.n0_number_density - 1.0))
+            depth = np.minimum(depth_in_layers(p.position[fluid], p.surface[fluid] == 1,
+                                               d.spacing), 6)
+            source = standard_source(case, p.number_density[fluid] / d.n0_number_density)
             rows = []
             for k in range(1, 7):
                 at = depth == k

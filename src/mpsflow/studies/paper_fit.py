@@ -42,16 +42,10 @@ from typing import Any, Callable
 import numpy as np
 
 from ..errors import MPSFlowError, RunInterrupted
+# The paper's Table 3, its grid and its Figure-5 time steps: the study's own constants.
+from .negative_pressure import (DT_VALUES, FIGURE3_TIMES, PAPER_TABLE3, RADII, SPACINGS,
+                                depth_in_layers)
 
-# The paper's Table 3 (dt = 0.0005 s): share of negative-pressure particles in %.
-PAPER_TABLE3 = {
-    (0.012, 2.1): 14.6, (0.012, 3.1): 37.8, (0.012, 4.1): 36.2,
-    (0.010, 2.1): 12.2, (0.010, 3.1): 35.5, (0.010, 4.1): 43.2,
-    (0.008, 2.1): 20.2, (0.008, 3.1): 27.6, (0.008, 4.1): 57.4,
-}
-SPACINGS = (0.012, 0.010, 0.008)
-RADII = (2.1, 3.1, 4.1)
-DT_VALUES = (0.01, 0.005, 0.001, 0.0005)  # Table 2, Figure 5 a-d
 TABLE3_DT = 0.0005
 FIGURE5_SPACING = 0.008
 FIGURE5_END = 0.01  # "0.01sの計算を行い" (Table 2's runs)
@@ -143,14 +137,11 @@ def cells_of(run: dict, longest_end: float) -> list[tuple[str, float, float, flo
 def _depths(position, surface, fluid, negative, spacing) -> list[int]:
     """Histogram (0..9, 10 = deeper) of the negative fluid particles' depth below the free
     surface: the distance to the nearest surface fluid particle, in layers of l0."""
-    from scipy.spatial import cKDTree
-
     chosen = fluid & negative
     top = fluid & (surface == 1)
     if not chosen.any() or not top.any():
         return [0] * 11
-    dist, _ = cKDTree(position[top]).query(position[chosen])
-    depth = np.minimum(np.rint(dist / spacing).astype(int), 10)
+    depth = np.minimum(depth_in_layers(position[fluid], top[fluid], spacing)[chosen[fluid]], 10)
     return np.bincount(depth, minlength=11).tolist()
 
 
@@ -191,11 +182,9 @@ def run_cell(overrides: dict, read_times: tuple[float, ...] = ()) -> dict:
             "status": status, "message": message}
 
 
-def evaluate(run: dict, longest_end: float | None = None, threads: int = 1) -> dict:
-    """All cells of one run setting (the unit the sweep caches and distributes)."""
-    import numba
-
-    numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+def evaluate(run: dict, longest_end: float | None = None) -> dict:
+    """All cells of one run setting (the unit the sweep caches and distributes); each run
+    picks its threads as any run does (MPSFLOW_THREADS, else 1 on these small cases)."""
     longest = longest_end or max(COUNT_SPACE["end_time"])
     start = _time.perf_counter()
     cells = {}
@@ -271,32 +260,33 @@ class EvaluationStore:
     def __init__(self, out: Path):
         self.directory = Path(out) / "evaluations"
         self.directory.mkdir(parents=True, exist_ok=True)
+        self._read: dict[str, dict] = {}  # file name -> evaluation: each file is read once
 
     def path(self, run: dict) -> Path:
         return self.directory / f"{run_key(run)}.json"
 
+    def _load(self, path: Path) -> dict | None:
+        if path.name not in self._read:
+            try:
+                self._read[path.name] = json.loads(path.read_text())
+            except (OSError, json.JSONDecodeError):
+                return None
+        return self._read[path.name]
+
     def get(self, run: dict) -> dict | None:
         path = self.path(run)
-        if not path.is_file():
-            return None
-        try:
-            return json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError):
-            return None
+        return self._load(path) if path.is_file() else None
 
     def put(self, evaluation: dict) -> None:
         from ..output import write_json
 
-        write_json(self.path(evaluation["run"]), evaluation)
+        path = self.path(evaluation["run"])
+        write_json(path, evaluation)
+        self._read[path.name] = evaluation
 
     def all(self) -> list[dict]:
-        found = []
-        for path in sorted(self.directory.glob("*.json")):
-            try:
-                found.append(json.loads(path.read_text()))
-            except (OSError, json.JSONDecodeError):
-                continue
-        return found
+        found = (self._load(p) for p in sorted(self.directory.glob("*.json")))
+        return [e for e in found if e is not None]
 
 
 def _evaluate_task(run: dict, longest_end: float) -> dict:
@@ -584,9 +574,6 @@ def ensemble_scores(evaluate_many, run: dict, count: dict, members: int) -> dict
                           for dl in SPACINGS for re in RADII}}
 
 
-FIGURE3_TIMES = (0.02, 0.4, 0.8)  # the paper's Figure 3 (its Table-1 dam break)
-
-
 def figure3_reach(run: dict) -> float:
     """How far [s] the paper's Table-1 dam break (dL = 0.025 m, re = 2.1 dL, dt = 0.001 s)
     runs under a run setting, up to 0.8 s, with the case's usual Courant limit (0.5)."""
@@ -667,7 +654,8 @@ def run_fit(out: Path, workers: int = 2, scheduler: str | None = None, trials: i
         say(f"ensemble of {members} perturbed runs of the chosen setting")
         ensemble = ensemble_scores(evaluate_many, chosen["run"], chosen["count"], members)
     planned |= {run_key(r) for _, _, r in one_at_a_time(chosen["run"])}
-    evaluations = [e for e in EvaluationStore(out).all() if e["key"] in planned]
+    store = evaluate_many.store
+    evaluations = [e for e in store.all() if e["key"] in planned]
     ranked = ranked_settings(evaluations)
     result = {
         "evaluations": len(evaluations),
@@ -675,7 +663,7 @@ def run_fit(out: Path, workers: int = 2, scheduler: str | None = None, trials: i
         "full_settings_scored": len(evaluations) * len(count_settings()),
         "seconds": round(_time.perf_counter() - started, 1),
         "compute_seconds": round(sum(e["seconds"] for e in evaluations), 1),
-        "as_written": _plain(score(EvaluationStore(out).get(AS_WRITTEN_RUN), AS_WRITTEN_COUNT)),
+        "as_written": _plain(score(store.get(AS_WRITTEN_RUN), AS_WRITTEN_COUNT)),
         "sensitivity_as_written": around_paper,
         "sensitivity_best": around_best,
         "best": {**ranked[0], "score": _plain(ranked[0]["score"])},
