@@ -525,10 +525,14 @@ def test_cli_lists_and_shows_the_3d_cases():
 
 SCHEME_OPTIONS_3D = (
     [{"scheme.preset": p} for p in ("standard", "textbook", "tanaka-masunaga", "khayyer-gotoh",
-                                    "truncation-aware")]
+                                    "truncation-aware", "consistent")]
     + [{"scheme.preset": "textbook", "scheme.surface_detection": s}
        for s in ("neighbour-count", "combined", "centroid")]
-    + [{"scheme.preset": "textbook", "scheme.gradient": g} for g in ("standard", "corrected")]
+    + [{"scheme.preset": "textbook", "scheme.gradient": g}
+       for g in ("standard", "symmetric", "corrected")]
+    + [{"scheme.preset": "textbook", "scheme.laplacian": "higher-order"},
+       {"scheme.preset": "tanaka-masunaga", "scheme.divergence": "corrected"},
+       {"scheme.preset": "textbook", "scheme.wall_pressure": "extrapolated"}]
     + [{"scheme.preset": "textbook", "solver.method": m} for m in ("cg-jacobi", "direct")])
 
 
@@ -538,9 +542,10 @@ def test_every_scheme_option_runs_in_3d_and_holds_the_hydrostatic_bottom_pressur
     x 10 fluid sites, 50 steps): fields stay finite, no particle is lost, and the raw pressure
     of the bottom layer after the 50th step is rho g (H - z_b) within 15 % (one snapshot of the
     standard MPS pressure, whose step-to-step noise is about 10 % at this depth in 2D; the
-    time-averaged 3D test above holds 5 %). The CMPS gradient is left out: as implemented it does
-    not hold a tank at rest in 2D either (with the textbook preset a 2D tank reaches
-    |u| = 0.9 m/s in 0.05 s), a problem of the option, not of 3D."""
+    time-averaged 3D test above holds 5 %). The printed CMPS gradient (`cmps`) is left out: it
+    gives no gradient for a linear pressure (tests/test_consistent_operators.py), so no tank
+    holds at rest with it, in 2D or 3D; the corrected-difference gradient is left out as it has
+    no P-hat repulsion and is unstable in a tank at rest in 2D already (issue 13 notes)."""
     l0 = 0.05
     case = load_case("hydrostatic-3d", {"particles.spacing": l0, "time.end_time": 0.05,
                                         "output.figures": False, **options})

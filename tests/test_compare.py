@@ -1,5 +1,6 @@
 """The remedies comparison on the same cases: the paper's standard scheme against this
-project's truncation-aware remedy (the other presets run in `mpsflow compare`)."""
+project's truncation-aware remedy and the recommended `consistent` preset (the other presets run
+in `mpsflow compare`)."""
 
 import json
 
@@ -7,12 +8,13 @@ import pytest
 
 from mpsflow.experiments import FRONT_TOLERANCE
 from mpsflow.studies.compare import run_compare
+from mpsflow.studies.remedies_report import TARGETS, target_verdicts
 
 
 @pytest.fixture(scope="module")
 def comparison(tmp_path_factory):
     out = tmp_path_factory.mktemp("compare")
-    table = run_compare(out, ["standard", "truncation-aware"], workers=2)
+    table = run_compare(out, ["standard", "truncation-aware", "consistent"], workers=2)
     return out, table
 
 
@@ -32,6 +34,19 @@ def test_truncation_aware_meets_the_targets(comparison):
     assert row["hydro_l2_time_mean"] <= 0.05
 
 
+def test_consistent_meets_the_five_targets_of_issue_13(comparison):
+    """Measured: no P < 0 left on the grid, snapshot L2 0.14 %, 1.5 mm/s at 1 s, drop semi-axes
+    within 0.2 %, front 0.160; the report marks every cell of its row met."""
+    out, table = comparison
+    verdicts = target_verdicts(table["consistent"])
+    assert [met for _, met, _ in verdicts] == [True] * len(TARGETS), verdicts
+    # ... and the test can tell: the truncation-aware source on the standard operators misses
+    # the tank, the hydrostatic snapshots and the drop
+    missed = {name for name, met, _ in target_verdicts(table["truncation-aware"]) if not met}
+    assert len(missed) >= 3, missed
+    assert "* Meets every target of issue 13: `consistent`." in (out / "remedies.md").read_text()
+
+
 def test_outputs_and_report(comparison):
     out, table = comparison
     for name in ("compare.csv", "compare.md", "compare.json", "remedies.md",
@@ -40,4 +55,5 @@ def test_outputs_and_report(comparison):
         assert (out / name).is_file(), name
     assert json.loads((out / "compare.json").read_text()).keys() == table.keys()
     report = (out / "remedies.md").read_text()
-    assert "| truncation-aware | yes | yes | yes |" in report
+    assert "| consistent | no P<0 left ✓ |" in report
+    assert "truncation-aware" in report.split("Meets the three earlier targets:")[1].split("\n")[0]

@@ -370,7 +370,8 @@ def fit(
 @app.command()
 def compare(
     presets: str = typer.Option("standard,textbook,tanaka-masunaga,khayyer-gotoh,"
-                                "truncation-aware", "--presets", "-p", metavar="A,B,...",
+                                "truncation-aware,consistent", "--presets", "-p",
+                                metavar="A,B,...",
                                 help="comma-separated scheme presets"),
     out: Path = typer.Option(Path("runs/compare"), "--out", "-o", metavar="DIR",
                              help=HELP_OUT_SWEEP),

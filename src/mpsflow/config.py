@@ -218,10 +218,12 @@ class TimeSettings(_Section):
 # Names of the strategies in mpsflow.pressure (a test keeps the two lists equal).
 SourceTerm = Literal["standard", "tanaka-masunaga", "kondo-koshizuka", "khayyer-gotoh",
                      "truncation-aware", "truncation-aware-density"]
-GradientModel = Literal["standard", "minimum-pressure", "cmps", "corrected"]
+GradientModel = Literal["standard", "minimum-pressure", "cmps", "symmetric", "corrected",
+                        "corrected-difference"]
+LaplacianModel = Literal["standard", "higher-order"]
 SurfaceDetection = Literal["number-density", "neighbour-count", "combined", "centroid"]
 PresetName = Literal["standard", "textbook", "tanaka-masunaga", "khayyer-gotoh",
-                     "truncation-aware", "paper"]
+                     "truncation-aware", "consistent", "paper"]
 
 
 class SchemeSettings(_Section):
@@ -233,6 +235,21 @@ class SchemeSettings(_Section):
         1.0, description="gamma: the density-error coefficient of the source term")
     compressibility: NonNegativeFloat = Field(0.0, description="kappa [1/Pa] on the PPE diagonal")
     gradient: GradientModel = "standard"
+    laplacian: LaplacianModel = Field(
+        "standard", description="PPE Laplacian: eq. (7) or Khayyer & Gotoh's higher-order HL")
+    divergence: Literal["standard", "corrected"] = Field(
+        "standard", description="velocity divergence of the divergence sources: the MPS "
+        "model, or with the corrective matrix (exact for linear velocity fields)")
+    wall_pressure: Literal["solved", "extrapolated"] = Field(
+        "solved", description="wall pressure in the pressure gradient: the PPE solution, or "
+        "the fluid's pressure extended hydrostatically to the wall (Adami et al. 2012)")
+    velocity_filter: Annotated[float, Field(ge=0.0, le=1.0)] = Field(
+        0.0, description="epsilon of the velocity filter after the correction that damps the "
+        "particle-scale velocity and leaves linear fields alone (0: off)")
+    filter_walls: bool = False
+    shifting: NonNegativeFloat = Field(
+        0.0, description="A of Fickian particle shifting, D = A (re/2) |u| dt (Skillen et al. "
+        "2013: A = 2); 0: off")
     surface_detection: SurfaceDetection = "number-density"
     surface_threshold: Annotated[float, Field(gt=0.0, lt=1.0)] = Field(
         0.97, description="beta: free surface where n* < beta n0")
@@ -330,7 +347,11 @@ class InstrumentSettings(_Section):
 # paper's method as written (eq. 9 with gamma = 1, kappa = 0, eq. 6 gradient, raw pressure);
 # "textbook" is the sample code mps.c of Koshizuka et al. (2014), see mps-notes section 1.9.
 _BASE_SCHEME = dict(source_term="standard", relaxation=1.0, compressibility=0.0,
-                    gradient="standard", surface_detection="number-density",
+                    gradient="standard", laplacian="standard", divergence="standard",
+                    wall_pressure="solved",
+                    velocity_filter=0.0, filter_walls=False,
+                    shifting=0.0,
+                    surface_detection="number-density",
                     surface_threshold=0.97, neighbour_threshold=0.80, centroid_threshold=0.2,
                     kk_alpha=1.0, kk_beta=1.0, clamp_negative_pressure=False, collision=False,
                     collision_distance=0.5, restitution=0.2)
@@ -352,10 +373,11 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                    "surface_detection": "neighbour-count", "neighbour_threshold": 0.80},
         "radii": {},
     },
-    # Khayyer & Gotoh (2009-2011): HS + ECS source and the corrected (GC) gradient.
+    # Khayyer & Gotoh (2009-2012): HS + ECS source, the higher-order Laplacian HL and the
+    # corrected (GC) gradient; CMPS's printed pair term is defective (pressure/gradients.py).
     "khayyer-gotoh": {
         "scheme": {**_BASE_SCHEME, **_STABILISED, "source_term": "khayyer-gotoh",
-                   "gradient": "corrected"},
+                   "gradient": "corrected", "laplacian": "higher-order"},
         "radii": {},
     },
     # This project's remedy: no tension from kernel truncation (see pressure/sources.py).
@@ -363,6 +385,19 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "scheme": {**_BASE_SCHEME, **_STABILISED, "source_term": "truncation-aware",
                    "relaxation": 0.01, "compressibility": 0.45e-9,
                    "surface_detection": "neighbour-count"},
+        "radii": {},
+    },
+    # The truncation-aware source on operators that stay exact for linear fields where the
+    # kernel is cut or the particles are not on a lattice: the corrected divergence in the
+    # source and the corrected (GC) gradient, walls at the fluid's hydrostatically extended
+    # pressure in the gradient (Adami et al. 2012), Fickian shifting (Lind et al. 2012,
+    # Skillen et al. 2013: A = 2) and the linear-preserving velocity filter with the walls.
+    "consistent": {
+        "scheme": {**_BASE_SCHEME, **_STABILISED, "source_term": "truncation-aware",
+                   "relaxation": 0.02, "compressibility": 0.45e-9,
+                   "surface_detection": "neighbour-count", "divergence": "corrected",
+                   "gradient": "corrected", "wall_pressure": "extrapolated", "shifting": 2.0,
+                   "velocity_filter": 0.2, "filter_walls": True},
         "radii": {},
     },
     # Not a remedy: the settings the target paper leaves unstated, fitted to its Table 3 and

@@ -8,6 +8,7 @@ derived constant is ever typed by hand. Lengths are in units of the spacing l0.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -57,6 +58,17 @@ def lattice_sums(re: float, dim: int, max_depth: int | None = None) -> LatticeSu
     n0 = float(w.sum())
     lam = float((dist[keep] ** 2 * w).sum() / n0) if n0 > 0 else 0.0
     return LatticeSums(n0=n0, lam=lam, count=int(keep.sum()))
+
+
+@functools.lru_cache(maxsize=64)
+def higher_order_laplacian_sum(re: float, dim: int) -> float:
+    """sum_j re/r_j^3 over a bulk lattice particle's neighbours (``re`` in l0, result in 1/l0^2):
+    the diagonal of a fully supported row of the higher-order Laplacian (HL, Khayyer & Gotoh
+    2010, 2012) is (5 - d)/n0 times this."""
+    offsets = _lattice_offsets(re, dim)
+    r = np.linalg.norm(offsets, axis=1)
+    r = r[(r > 0.0) & (r < re)]
+    return float((re / r ** 3).sum())
 
 
 def surface_layer_ratio(re: float, dim: int, depth: int) -> tuple[float, float]:

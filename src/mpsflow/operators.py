@@ -254,6 +254,35 @@ def collide(pos, vel, kind, indptr, indices, distance, restitution, dt):
     return hits
 
 
+@nb.njit(cache=True, inline="always")
+def small_inverse(m, out):
+    """det(m), and m^-1 written to ``out`` where det != 0, for a 2x2 or 3x3 matrix by the
+    cofactor formula (LAPACK's per-call overhead dominates at this size)."""
+    if m.shape[0] == 2:
+        det = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
+        if det != 0.0:
+            out[0, 0] = m[1, 1] / det
+            out[0, 1] = -m[0, 1] / det
+            out[1, 0] = -m[1, 0] / det
+            out[1, 1] = m[0, 0] / det
+        return det
+    c00 = m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]
+    c01 = m[1, 2] * m[2, 0] - m[1, 0] * m[2, 2]
+    c02 = m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]
+    det = m[0, 0] * c00 + m[0, 1] * c01 + m[0, 2] * c02
+    if det != 0.0:
+        out[0, 0] = c00 / det
+        out[1, 0] = c01 / det
+        out[2, 0] = c02 / det
+        out[0, 1] = (m[0, 2] * m[2, 1] - m[0, 1] * m[2, 2]) / det
+        out[1, 1] = (m[0, 0] * m[2, 2] - m[0, 2] * m[2, 0]) / det
+        out[2, 1] = (m[0, 1] * m[2, 0] - m[0, 0] * m[2, 1]) / det
+        out[0, 2] = (m[0, 1] * m[1, 2] - m[0, 2] * m[1, 1]) / det
+        out[1, 2] = (m[0, 2] * m[1, 0] - m[0, 0] * m[1, 2]) / det
+        out[2, 2] = (m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]) / det
+    return det
+
+
 @kernel
 def minimum_neighbour_pressure(pos, pressure, kind, indptr, indices, re, out):
     """P-hat_i = min(P_i, min_j P_j) over non-dummy neighbours within re (Koshizuka 1998)."""
@@ -373,6 +402,220 @@ def velocity_divergence(pos, vel, indptr, indices, re, n0, out):
 
 
 @kernel
+def corrected_velocity_divergence(pos, vel, indptr, indices, re, n0, out):
+    """<div u>_i = tr(C_i B_i) with B_i = 1/n0 sum_j (u_j - u_i) (x) r_ij w_ij / r_ij^2 and the
+    corrective matrix C_i = [1/n0 sum_j w_ij r_ij (x) r_ij / r_ij^2]^-1 (the GC matrix of
+    Khayyer & Gotoh 2011 applied to the divergence): exact for any linear velocity field, also
+    where the kernel is cut or the particles are not on a square lattice. On a full lattice
+    C = d I and this is :func:`velocity_divergence`. The neighbours are those of
+    :func:`velocity_divergence`; a near-singular moment matrix falls back to d I."""
+    n, d = pos.shape
+    for i in nb.prange(n):
+        moment = np.zeros((d, d))
+        grad = np.zeros((d, d))  # grad[a, b] = 1/n0 sum (u_j - u_i)_a r_b w / r^2
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            r2 = squared_distance(pos, i, j)
+            w = weight(np.sqrt(r2), re)
+            if w == 0.0:
+                continue
+            for a in range(d):
+                ra = pos[j, a] - pos[i, a]
+                for b in range(d):
+                    rb = pos[j, b] - pos[i, b]
+                    moment[a, b] += w * ra * rb / r2
+                    grad[a, b] += (vel[j, a] - vel[i, a]) * rb * w / r2
+        for a in range(d):
+            for b in range(d):
+                moment[a, b] /= n0
+                grad[a, b] /= n0
+        s = 0.0
+        corr = np.empty((d, d))
+        if abs(small_inverse(moment, corr)) > 0.1 / d ** d:
+            # div u = sum_a (B C)_aa with B = grad (velocity gradient = B C for symmetric C)
+            for a in range(d):
+                for b in range(d):
+                    s += grad[a, b] * corr[b, a]
+        else:
+            for a in range(d):
+                s += d * grad[a, a]
+        out[i] = s
+
+
+@kernel
+def extrapolated_wall_pressure(pos, pressure, kind, indptr, indices, re, head, floor, out):
+    """The pressure the fluid sees at a wall particle: the kernel-weighted mean of its fluid
+    neighbours' pressure extended hydrostatically to it,
+    P_w = sum_f w_wf (P_f + head_w.(r_w - r_f)) / sum_f w_wf, head_w = rho (g - a_w) per
+    particle (Adami, Hu &
+    Adams 2012, J. Comput. Phys. 231, 7057-7075, eq. 27, with the MPS weight), and at least
+    ``floor`` (0 where the pressure used is clamped: above the contact line the extension
+    would be negative and pull fluid up the wall). Fluid and dummy particles, and wall
+    particles without a fluid neighbour, keep ``pressure``."""
+    n, d = pos.shape
+    for i in nb.prange(n):
+        out[i] = pressure[i]
+        if kind[i] != WALL:
+            continue
+        total = 0.0
+        acc = 0.0
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            if kind[j] != FLUID:
+                continue
+            w = weight(np.sqrt(squared_distance(pos, i, j)), re)
+            if w == 0.0:
+                continue
+            rise = 0.0
+            for k in range(d):
+                rise += head[i, k] * (pos[i, k] - pos[j, k])
+            acc += w * (pressure[j] + rise)
+            total += w
+        if total > 0.0:
+            out[i] = max(acc / total, floor)
+
+
+@kernel
+def fluid_velocity_gradient(pos, vel, kind, indptr, indices, re, walls, out):
+    """(grad u)_i = B_i C_i over fluid neighbours only: B = sum_j (u_j - u_i) (x) r_ij w / r^2
+    and C = [sum_j w r_ij (x) r_ij / r^2]^-1 (the corrective matrix), so that any linear
+    velocity field is reproduced, also where the kernel is cut; zero for non-fluid particles
+    and where the moment matrix is near singular."""
+    n, d = pos.shape
+    for i in nb.prange(n):
+        for a in range(d):
+            for b in range(d):
+                out[i, a, b] = 0.0
+        if kind[i] != FLUID:
+            continue
+        moment = np.zeros((d, d))
+        grad = np.zeros((d, d))
+        count = 0
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            if kind[j] == DUMMY or (kind[j] == WALL and not walls):
+                continue
+            r2 = squared_distance(pos, i, j)
+            w = weight(np.sqrt(r2), re)
+            if w == 0.0:
+                continue
+            count += 1
+            for a in range(d):
+                ra = pos[j, a] - pos[i, a]
+                for b in range(d):
+                    rb = pos[j, b] - pos[i, b]
+                    moment[a, b] += w * ra * rb / r2
+                    grad[a, b] += (vel[j, a] - vel[i, a]) * rb * w / r2
+        if count <= d:
+            continue
+        # scale-free test: det of the moment matrix against the cube of its trace
+        tr = 0.0
+        for a in range(d):
+            tr += moment[a, a]
+        corr = np.empty((d, d))
+        if abs(small_inverse(moment, corr)) <= 1e-3 * (tr / d) ** d:
+            continue
+        for a in range(d):
+            for b in range(d):
+                s = 0.0
+                for c in range(d):
+                    s += grad[a, c] * corr[c, b]
+                out[i, a, b] = s
+
+
+@kernel
+def filtered_velocity(pos, vel, kind, grad, indptr, indices, re, n0, epsilon, walls, out):
+    """Velocity filter that leaves linear fields untouched: for fluid particles
+    u_i + epsilon / n0 sum_j w_ij [u_j - u_i - (G_i + G_j)/2 r_ij] over fluid neighbours, with
+    G = :func:`fluid_velocity_gradient`. The bracket is the part of u_j - u_i a linear field
+    does not explain, as in the delta-SPH diffusion term of Antuono et al. (2010, Comput.
+    Phys. Commun. 181, 532-549), applied here to the velocity like XSPH (Monaghan 1989). Pair
+    terms are antisymmetric, so sum_i u_i is kept to round-off; the filter only damps the
+    particle-scale part of the velocity. Non-fluid particles keep theirs."""
+    n, d = pos.shape
+    for i in nb.prange(n):
+        for k in range(d):
+            out[i, k] = vel[i, k]
+        if kind[i] != FLUID:
+            continue
+        acc = np.zeros(d)
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            if kind[j] == DUMMY or (kind[j] == WALL and not walls):
+                continue
+            w = weight(np.sqrt(squared_distance(pos, i, j)), re)
+            if w == 0.0:
+                continue
+            for a in range(d):
+                lin = 0.0
+                for b in range(d):
+                    lin += 0.5 * (grad[i, a, b] + grad[j, a, b]) * (pos[j, b] - pos[i, b])
+                acc[a] += w * (vel[j, a] - vel[i, a] - lin)
+        for k in range(d):
+            out[i, k] = vel[i, k] + epsilon * acc[k] / n0
+
+
+@kernel
+def shift_particles(pos, vel, kind, count, full_count, grad_u, indptr, indices, re, n0,
+                    coefficient, dt, out):
+    """Fickian particle shifting (Lind et al. 2012, J. Comput. Phys. 231, 1499-1523) with the
+    diffusion coefficient of Skillen et al. (2013, Comput. Methods Appl. Mech. Eng. 265,
+    163-173), D = A h |u_i| dt with h = re/2, and the concentration gradient read as the
+    number-density gradient of w = re/r - 1: grad n_i = sum_j re (r_j - r_i)/r_ij^3 (all
+    neighbours, walls and dummies too, so particles keep off the walls). The shift is
+    dr_i = -D grad n_i / n0, written to ``out``. Where the kernel is cut (N_i < N0: at and
+    near the free surface) only the part tangential to the surface is kept, the normal being
+    -grad n / |grad n| (Lind et al.'s free-surface treatment). The velocity is carried to the
+    new position with the local gradient, u_i += (grad u)_i dr_i, so a linear field is moved
+    exactly. Fluid particles only."""
+    n, d = pos.shape
+    h = 0.5 * re
+    for i in nb.prange(n):
+        for k in range(d):
+            out[i, k] = 0.0
+        if kind[i] != FLUID:
+            continue
+        speed = 0.0
+        for k in range(d):
+            speed += vel[i, k] * vel[i, k]
+        speed = np.sqrt(speed)
+        if speed == 0.0:
+            continue
+        g = np.zeros(d)
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            r2 = squared_distance(pos, i, j)
+            if r2 == 0.0 or r2 >= re * re:
+                continue
+            f = re / (r2 * np.sqrt(r2))
+            for k in range(d):
+                g[k] += f * (pos[j, k] - pos[i, k])
+        scale = -coefficient * h * speed * dt / n0
+        for k in range(d):
+            out[i, k] = scale * g[k]
+        if count[i] < full_count:
+            norm = 0.0
+            for k in range(d):
+                norm += g[k] * g[k]
+            if norm > 0.0:
+                dot = 0.0
+                for k in range(d):
+                    dot += out[i, k] * g[k]
+                for k in range(d):
+                    out[i, k] -= dot * g[k] / norm
+    for i in nb.prange(n):
+        if kind[i] != FLUID:
+            continue
+        for a in range(d):
+            du = 0.0
+            for b in range(d):
+                du += grad_u[i, a, b] * out[i, b]
+            vel[i, a] += du
+        for k in range(d):
+            pos[i, k] += out[i, k]
+
+
+@kernel
 def number_density_rate(pos, vel, indptr, indices, re, out):
     """Analytic Dn_i/Dt = -sum_j re/r_ij^3 (r_j - r_i).(u_j - u_i) for w = re/r - 1
     (Khayyer & Gotoh 2009, HS source; mps-notes 3.6). Positive when particles approach."""
@@ -443,11 +686,11 @@ def corrected_pressure_gradient(pos, pressure, reference, kind, indptr, indices,
         for a in range(d):
             for b in range(d):
                 moment[a, b] /= n0
-        det = np.linalg.det(moment)
+        corr = np.empty((d, d))
+        det = small_inverse(moment, corr)
         # The moment matrix of a full lattice is I/d; below a tenth of that the inverse would
         # amplify noise, so keep the standard factor d.
         if abs(det) > 0.1 / d ** d:
-            corr = np.linalg.inv(moment)
             for a in range(d):
                 s = 0.0
                 for b in range(d):

@@ -68,6 +68,14 @@ class MovingBody:
         self._pos = np.empty_like(self.reference)
         self._vel = np.empty_like(self.reference)
 
+    def acceleration(self, t: float, h: float) -> np.ndarray:
+        """The body's particles' acceleration at t, by the central difference of the
+        motion's velocity over t -+ h (the laws give velocities, not accelerations)."""
+        ahead, behind = np.empty_like(self.reference), np.empty_like(self.reference)
+        self.motion.apply(self.reference, t + h, self._pos, ahead)
+        self.motion.apply(self.reference, max(t - h, 0.0), self._pos, behind)
+        return (ahead - behind) / (t + h - max(t - h, 0.0))
+
     def move(self, pos: np.ndarray, vel: np.ndarray, t: float) -> None:
         """Put the body where its motion has it at time t, with its rigid-body velocity."""
         self.motion.apply(self.reference, t, self._pos, self._vel)
@@ -104,6 +112,14 @@ class Stepper:
         self.n_previous: np.ndarray | None = None  # n^(k-1)
         self.neighbour_count = np.zeros(n, dtype=np.int32)
         self.rate_start = np.zeros(n if self.needs_start_rate else 0)
+        # Wall particles in the gradient: their solved pressure, or the fluid's extrapolated.
+        # (rho (g - a_w) per particle, a_w the wall's acceleration, for the extrapolation)
+        self._wall_head = None
+        if case.scheme.wall_pressure == "extrapolated":
+            self._wall_head = np.empty((n, dim))
+            self._wall_head[:] = case.physics.density * self.gravity
+        self._velocity_gradient: np.ndarray | None = None
+        self._felt_pressure = np.zeros(n if self._wall_head is not None else 0)
         self.rows = solved_rows(particles.kind)  # PPE row of each particle (kinds are fixed)
         self._ppe_buffers = AssemblyBuffers()
         self.pressure_solver = PressureSolver(case.solver.method, case.solver.rtol,
@@ -138,7 +154,8 @@ class Stepper:
         nl = build_neighbor_list(position, d.largest_radius)
         system = assemble_ppe(position, self.particles.kind, surface, nl.indptr, nl.indices,
                               d.re_laplacian, d.n0_laplacian, d.lam, case.physics.density,
-                              case.scheme.compressibility, case.time.dt, self.rows)
+                              case.scheme.compressibility, case.time.dt, self.rows,
+                              laplacian=case.scheme.laplacian, spacing=d.spacing)
         mg.adopt(system.csr, counters)
         self._multigrid_position = position.copy()
         self._multigrid_surface = surface.copy()
@@ -221,10 +238,10 @@ class Stepper:
             pos=pos, vel=vel, indptr=nl.indptr, indices=nl.indices,
             re_number_density=d.re_number_density, re_laplacian=d.re_laplacian,
             n0_laplacian=d.n0_laplacian, rate_start=self.rate_start, kk_alpha=scheme.kk_alpha,
-            kk_beta=scheme.kk_beta))
+            kk_beta=scheme.kk_beta, divergence=scheme.divergence))
         system = assemble_ppe(pos, kind, surface, nl.indptr, nl.indices, d.re_laplacian,
                               d.n0_laplacian, d.lam, rho, scheme.compressibility, dt, self.rows,
-                              self._ppe_buffers)
+                              self._ppe_buffers, laplacian=scheme.laplacian, spacing=d.spacing)
         row_particle = system.particle
         rhs = self._rhs
         np.take(source, row_particle, out=rhs)
@@ -248,9 +265,39 @@ class Stepper:
         else:
             p.pressure[:] = p.pressure_raw
         # 7. pressure gradient and 8. correction.
-        self.gradient(pos, p.pressure, kind, nl, d.re_gradient, d.n0_gradient, self._reference,
+        felt = p.pressure
+        if self._wall_head is not None:
+            for body in self.moving:  # moving walls: rho (g - a_w) at t^(k+1)
+                self._wall_head[body.indices] = rho * (
+                    self.gravity - body.acceleration((self.step_index + 1) * dt, 0.5 * dt))
+            felt = self._felt_pressure
+            ops.extrapolated_wall_pressure(pos, p.pressure, kind, nl.indptr, nl.indices,
+                                           d.re_gradient, self._wall_head,
+                                           0.0 if scheme.clamp_negative_pressure else -np.inf,
+                                           felt)
+        self.gradient(pos, felt, kind, nl, d.re_gradient, d.n0_gradient, self._reference,
                       self._grad)
         ops.pressure_correction(pos, vel, self._grad, kind, dt, rho)
+        if scheme.velocity_filter > 0.0:
+            if self._velocity_gradient is None:
+                self._velocity_gradient = np.zeros((p.n, pos.shape[1], pos.shape[1]))
+            ops.fluid_velocity_gradient(pos, vel, kind, nl.indptr, nl.indices,
+                                        d.re_number_density, scheme.filter_walls,
+                                        self._velocity_gradient)
+            filtered = self._acc  # free again: the gradient has been applied
+            ops.filtered_velocity(pos, vel, kind, self._velocity_gradient, nl.indptr,
+                                  nl.indices, d.re_number_density, d.n0_number_density,
+                                  scheme.velocity_filter, scheme.filter_walls, filtered)
+            np.copyto(vel, filtered)
+        if scheme.shifting > 0.0:
+            if self._velocity_gradient is None:
+                self._velocity_gradient = np.zeros((p.n, pos.shape[1], pos.shape[1]))
+            ops.fluid_velocity_gradient(pos, vel, kind, nl.indptr, nl.indices,
+                                        d.re_number_density, False, self._velocity_gradient)
+            ops.shift_particles(pos, vel, kind, self.neighbour_count,
+                                d.neighbours_number_density, self._velocity_gradient,
+                                nl.indptr, nl.indices, d.re_number_density,
+                                d.n0_number_density, scheme.shifting, dt, self._acc)
         t7 = clock()
 
         self._check_finite("after the pressure correction")

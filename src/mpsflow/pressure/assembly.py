@@ -2,7 +2,11 @@
 
 Matrix (mps-notes section 1.6, scaled by rho): for an inner particle i and every non-dummy
 neighbour j with r_ij < re_lap,  A_ij = -a w_ij  (j inner)  and  A_ii += a w_ij, with
-a = 2d/(lambda n0_lap); then A_ii += rho kappa/dt^2. Surface particles carry the Dirichlet value
+a = 2d/(lambda n0_lap); then A_ii += rho kappa/dt^2. With the higher-order Laplacian (HL; Khayyer &
+Gotoh 2010, Appl. Ocean Res. 32, 124-131, for 2D; Khayyer & Gotoh 2012, Appl. Ocean Res. 37,
+120-126, for 3D) a w_ij is replaced by (5 - d) re / (n0_lap r_ij^3): the second radial derivative
+of w = re/r - 1 combined with its first, 3 re/r^3 in 2D and 2 re/r^3 in 3D (the same
+coefficient as OpenMps's MPS_HL; mps-notes 3.6). Surface particles carry the Dirichlet value
 P = 0: their rows are the identity and they are decoupled from the rest, so A is symmetric; it is positive definite once every
 connected group of particles touches a Dirichlet particle. Groups that do not (a closed bubble
 of inner particles, a droplet with full support) get their diagonal doubled, as in mps.c
@@ -17,6 +21,7 @@ import numba as nb
 import numpy as np
 import scipy.sparse as sp
 
+from ..lattice import higher_order_laplacian_sum
 from ..operators import DUMMY, kernel, squared_distance
 from .multigrid import CSR
 
@@ -93,8 +98,9 @@ def _row_counts(pos, surface, row_of, particle, indptr, indices, re):
 
 @kernel
 def _fill_rows(pos, kind, surface, row_of, particle, indptr, indices, re, coef, diag_extra,
-               dirichlet_diag, reached, a_ptr, a_col, a_val):
-    """Rows in ascending column order (the neighbour lists are sorted), diagonal included."""
+               dirichlet_diag, reached, higher_order, a_ptr, a_col, a_val):
+    """Rows in ascending column order (the neighbour lists are sorted), diagonal included.
+    The pair weight is w_ij (eq. 4), or re/r_ij^3 with ``higher_order`` (HL)."""
     nrow = particle.shape[0]
     re2 = re * re
     for r in nb.prange(nrow):
@@ -114,7 +120,10 @@ def _fill_rows(pos, kind, surface, row_of, particle, indptr, indices, re, coef, 
             r2 = squared_distance(pos, i, j)
             if not (r2 > 0.0 and r2 < re2):  # exactly the test of _row_counts
                 continue
-            w = max(re / np.sqrt(r2) - 1.0, 0.0)  # eq. (4)
+            if higher_order:
+                w = re / (r2 * np.sqrt(r2))  # HL: (5 - d) re / (n0 r^3), coef = (5 - d)/n0
+            else:
+                w = max(re / np.sqrt(r2) - 1.0, 0.0)  # eq. (4)
             diag += coef * w
             if surface[j] == 0:
                 if diag_at < 0 and j > i:
@@ -195,13 +204,18 @@ class AssemblyBuffers:
 
 
 def assemble_ppe(pos, kind, surface, indptr, indices, re_lap, n0_lap, lam, density,
-                 compressibility, dt, rows=None, buffers: AssemblyBuffers | None = None
-                 ) -> PPESystem:
+                 compressibility, dt, rows=None, buffers: AssemblyBuffers | None = None,
+                 laplacian: str = "standard", spacing: float | None = None) -> PPESystem:
     """Assemble the PPE; ``rows`` is :func:`solved_rows` (computed here if not given), and
-    ``buffers`` the arrays to assemble into (fresh ones if not given).
+    ``buffers`` the arrays to assemble into (fresh ones if not given). ``laplacian`` is
+    "standard" (eq. 7) or "higher-order" (HL, which needs the lattice ``spacing`` l0 for the
+    diagonal given to Dirichlet rows).
     The neighbour lists must be sorted by index (as :mod:`mpsflow.neighbors` builds them)."""
     d = pos.shape[1]
-    coef = 2.0 * d / (lam * n0_lap)
+    higher_order = laplacian == "higher-order"
+    if laplacian not in ("standard", "higher-order"):
+        raise ValueError(f"unknown Laplacian model {laplacian!r}")
+    coef = (5.0 - d) / n0_lap if higher_order else 2.0 * d / (lam * n0_lap)
     diag_extra = density * compressibility / (dt * dt)
     row_of, particle = solved_rows(kind) if rows is None else rows
     reached = _connected_to_surface(pos, kind, surface, indptr, indices, re_lap)
@@ -214,9 +228,13 @@ def assemble_ppe(pos, kind, surface, indptr, indices, re_lap, n0_lap, lam, densi
     # Dirichlet rows get the diagonal of a fully supported inner row rather than 1: a particle
     # that changes between surface and inner then keeps the scale of its row, and a multigrid
     # hierarchy built before the change stays a good preconditioner after it.
-    dirichlet_diag = coef * n0_lap + diag_extra
+    if higher_order:
+        full = higher_order_laplacian_sum(re_lap / spacing, d) / (spacing * spacing)
+        dirichlet_diag = coef * full + diag_extra
+    else:
+        dirichlet_diag = coef * n0_lap + diag_extra
     _fill_rows(pos, kind, surface, row_of, particle, indptr, indices, re_lap, coef, diag_extra,
-               dirichlet_diag, reached, a_ptr, a_col, a_val)
+               dirichlet_diag, reached, higher_order, a_ptr, a_col, a_val)
     inner_mask = surface[particle] == 0
     inner_rows = np.flatnonzero(inner_mask)
     unconnected = int(np.count_nonzero(inner_mask & ~reached[particle]))

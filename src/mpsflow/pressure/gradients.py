@@ -2,9 +2,20 @@
 
 * ``standard``: the paper's eq. (6) with P_i as reference.
 * ``minimum-pressure``: eq. (6) with P-hat_i (Koshizuka et al. 1998): every pair repulsive.
-* ``cmps``: antisymmetric pair terms (Khayyer & Gotoh 2008), momentum-conserving.
-* ``corrected``: P-hat form with the corrective matrix (GC; Khayyer & Gotoh 2011), first-order
-  consistent.
+* ``cmps``: the CMPS pair term as printed, (P_i + P_j) - (P-hat_i + P-hat_j) (Khayyer & Gotoh
+  2008, Coastal Eng. J. 50, 179-207): antisymmetric, so linear momentum is conserved, but
+  **defective**: for a linear pressure on a lattice P_i - P-hat_i is the same for every inner
+  particle, so the sum vanishes and hydrostatic pressure holds no weight (mps-notes 3.2). Kept to
+  reproduce that finding; no preset uses it.
+* ``symmetric``: the pair term P_i + P_j, OpenMps's reading of CMPS. Antisymmetric (momentum
+  conserved to round-off), exact for a linear pressure where the kernel has full support
+  (sum_j r_ij w_ij / r_ij^2 = 0 there), and repulsive for every pair when P >= 0 (the pressure
+  used is clamped), which is what the P-hat of CMPS is for.
+* ``corrected``: P-hat form with the corrective matrix (GC; Khayyer & Gotoh 2011, J. Comput.
+  Phys. 230, 3093-3118): C_i sum_j (P_j - P-hat_i) ...; exact on a full lattice only.
+* ``corrected-difference``: the corrective matrix with P_j - P_i: exact for any linear pressure, also
+  where the kernel is cut by the free surface or a wall (first-order consistency), but
+  without the repulsion of P-hat.
 """
 
 from __future__ import annotations
@@ -32,6 +43,16 @@ def cmps_gradient(pos, pressure, kind, nl, re, n0, work, out):
     ops.cmps_pressure_gradient(pos, pressure, p_hat, kind, nl.indptr, nl.indices, re, n0, out)
 
 
+def symmetric_gradient(pos, pressure, kind, nl, re, n0, work, out):
+    work[:] = 0.0  # reference 0: c_ij = P_j + P_i
+    ops.cmps_pressure_gradient(pos, pressure, work, kind, nl.indptr, nl.indices, re, n0, out)
+
+
+def corrected_difference_gradient(pos, pressure, kind, nl, re, n0, work, out):
+    ops.corrected_pressure_gradient(pos, pressure, pressure, kind, nl.indptr, nl.indices, re,
+                                    n0, out)
+
+
 def corrected_gradient(pos, pressure, kind, nl, re, n0, work, out):
     p_hat = _p_hat(pos, pressure, kind, nl, re, work)
     ops.corrected_pressure_gradient(pos, pressure, p_hat, kind, nl.indptr, nl.indices, re, n0,
@@ -42,5 +63,7 @@ GRADIENTS: dict[str, Callable[..., None]] = {
     "standard": standard_gradient,
     "minimum-pressure": minimum_pressure_gradient,
     "cmps": cmps_gradient,
+    "symmetric": symmetric_gradient,
     "corrected": corrected_gradient,
+    "corrected-difference": corrected_difference_gradient,
 }

@@ -48,6 +48,16 @@ class SourceContext:
     rate_start: np.ndarray | None = None  # (Dn/Dt)^k at the start of the step
     kk_alpha: float = 1.0
     kk_beta: float = 1.0
+    divergence: str = "standard"  # "corrected": the divergence with the corrective matrix
+
+
+def _divergence(ctx: SourceContext) -> np.ndarray:
+    """<div u*> at the Laplacian radius (as in the Koshizuka-lab code), standard or corrected."""
+    div = np.empty_like(ctx.number_density)
+    fn = (ops.corrected_velocity_divergence if ctx.divergence == "corrected"
+          else ops.velocity_divergence)
+    fn(ctx.pos, ctx.vel, ctx.indptr, ctx.indices, ctx.re_laplacian, ctx.n0_laplacian, div)
+    return div
 
 
 def standard_source(ctx: SourceContext) -> np.ndarray:
@@ -59,9 +69,7 @@ def standard_source(ctx: SourceContext) -> np.ndarray:
 def tanaka_masunaga_source(ctx: SourceContext) -> np.ndarray:
     """b_i = -rho <div u*>_i / dt + gamma rho (n^k_i - n0)/(n0 dt^2)  (gamma = 0.01 in the
     Koshizuka-lab input; the divergence uses the Laplacian radius and its n0)."""
-    div = np.empty_like(ctx.number_density)
-    ops.velocity_divergence(ctx.pos, ctx.vel, ctx.indptr, ctx.indices, ctx.re_laplacian,
-                            ctx.n0_laplacian, div)
+    div = _divergence(ctx)
     return (-ctx.density / ctx.dt) * div + (
         ctx.density * ctx.relaxation / (ctx.n0 * ctx.dt * ctx.dt)) * (ctx.n_start - ctx.n0)
 
@@ -117,9 +125,7 @@ def truncation_aware_divergence_source(ctx: SourceContext) -> np.ndarray:
     divergence (as Tanaka & Masunaga) instead of n* - n^k:
     b = -rho <div u*>/dt + rho gamma (n^k - n0) H_i / (dt^2 n0), H_i as in
     :func:`truncation_aware_source`."""
-    div = np.empty_like(ctx.number_density)
-    ops.velocity_divergence(ctx.pos, ctx.vel, ctx.indptr, ctx.indices, ctx.re_laplacian,
-                            ctx.n0_laplacian, div)
+    div = _divergence(ctx)
     full = (ctx.neighbour_count >= ctx.full_count) | (ctx.n_start > ctx.n0)
     return (-ctx.density / ctx.dt) * div + (
         ctx.density * ctx.relaxation / (ctx.dt * ctx.dt * ctx.n0)) * (ctx.n_start - ctx.n0) * full

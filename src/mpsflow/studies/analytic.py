@@ -74,10 +74,15 @@ LEVELS = {"coarse": 1, "fine": 2}  # factor dividing l0 and dt
 DROP_L0, DROP_DT = 0.05, 5.0e-5
 WAVE_L0, WAVE_DT = 0.025, 1.0e-3
 WAVE_LENGTH, WAVE_DEPTH, WAVE_AMPLITUDE, WAVE_SEGMENTS = 1.0, 0.5, 0.05, 40
-RECOMMENDED_PRESET = "khayyer-gotoh"
+RECOMMENDED_PRESET = "consistent"
+TANK_CASE = "hydrostatic"
+TANK_L0, TANK_DT = 0.025, 1.0e-3
 
 # Targets of issue 13 (relative).
 AXIS_TARGET = 0.01
+TANK_SPEED_TARGET = 0.005  # mean fluid speed at 1 s [m/s]
+TANK_SNAPSHOT_TARGET = 0.02  # hydrostatic L2 error of the snapshots
+TANK_MEAN_TARGET = 0.01  # ... of the time-mean pressure
 AREA_TARGET = 0.01
 PERIOD_TARGET = 0.02
 
@@ -256,8 +261,18 @@ def _inner_number_density(sim, fluid: np.ndarray) -> float:
     return float(n[inner].mean() / d.n0_number_density)
 
 
-def run_drop(preset: str, level: str = "coarse", case: CaseConfig | None = None) -> dict:
-    """Run the elliptical drop for a preset; the measures against the ODE."""
+def _perturb(sim, fluid: np.ndarray, seed: int) -> None:
+    """Move every fluid particle by up to PERTURBATION l0 (seeded): an ensemble member."""
+    if seed:
+        rng = np.random.default_rng(seed)
+        sim.particles.position[fluid] += PERTURBATION * sim.case.particles.spacing * \
+            rng.uniform(-1.0, 1.0, sim.particles.position[fluid].shape)
+
+
+def run_drop(preset: str, level: str = "coarse", case: CaseConfig | None = None,
+             seed: int = 0) -> dict:
+    """Run the elliptical drop for a preset; the measures against the ODE. ``seed`` > 0: an
+    ensemble member (see :func:`_perturb`)."""
     from ..simulation import Simulation
 
     case = case or drop_case(preset, level)
@@ -269,6 +284,7 @@ def run_drop(preset: str, level: str = "coarse", case: CaseConfig | None = None)
     start = _time.perf_counter()
     sim = Simulation(case)
     fluid = sim.particles.kind == 0
+    _perturb(sim, fluid, seed)
     C0 = second_moments(sim.particles.position[fluid])
     mass = rho * l0 ** case.dim
     record = Record()
@@ -307,7 +323,7 @@ def run_drop(preset: str, level: str = "coarse", case: CaseConfig | None = None)
         "number_density_error_max": float(np.nanmax(np.abs(n_dev))),
         "momentum_initial": float(math.hypot(record.array("px")[0], record.array("py")[0])
                                   / (M * A0 * R)),
-        "momentum_drift_max": float(mom.max() / (M * A0 * R)),
+        "momentum_drift_max": float(mom.max() / (M * A0 * R)), "seed": seed,
     }
     return out
 
@@ -329,10 +345,7 @@ def run_wave(preset: str, level: str = "coarse", case: CaseConfig | None = None,
     start = _time.perf_counter()
     sim = Simulation(case)
     fluid = sim.particles.kind == 0
-    if seed:
-        rng = np.random.default_rng(seed)
-        sim.particles.position[fluid] += PERTURBATION * l0 * rng.uniform(
-            -1.0, 1.0, sim.particles.position[fluid].shape)
+    _perturb(sim, fluid, seed)
     record = Record()
 
     def sample(s):
@@ -347,6 +360,60 @@ def run_wave(preset: str, level: str = "coarse", case: CaseConfig | None = None,
            "t_end": float(t[-1]), "wall_s": _time.perf_counter() - start,
            "theory_period": theory, "seed": seed}
     out.update(wave_metrics(t, record.array("eta"), record.array("X"), theory))
+    return out
+
+
+def tank_case(preset: str, factor: float = 1.0, end_time: float = 1.0) -> CaseConfig:
+    """The built-in tank at rest with l0 and dt divided by ``factor``."""
+    return load_case(TANK_CASE, {"particles.spacing": TANK_L0 / factor,
+                                 "time.dt": TANK_DT / factor, "time.end_time": end_time,
+                                 "output.vtu": False, "output.hdf5": False,
+                                 "output.figures": False}, preset=preset)
+
+
+def run_tank(preset: str, factor: float = 1.0, end_time: float = 1.0, seed: int = 0,
+             case: CaseConfig | None = None, every: float = 0.01) -> dict:
+    """A tank at rest must stay at rest: the mean and largest fluid speed every ``every`` s,
+    and the L2 error of the pressure against rho g (H - y), H the initial top row (mps-notes
+    2.4), of each snapshot and of the time-mean pressure, over the second half of the run."""
+    from ..simulation import Simulation
+
+    case = case or tank_case(preset, factor, end_time)
+    rho, g = case.physics.density, case.physics.gravity_magnitude
+    start = _time.perf_counter()
+    sim = Simulation(case)
+    fluid = sim.particles.kind == 0
+    _perturb(sim, fluid, seed)
+    height = float(sim.particles.position[fluid, 1].max())
+    stride = max(1, int(round(every / case.time.dt)))
+    record, snapshots, pressures, exacts = Record(), [], [], []
+
+    def sample(s):
+        v = np.linalg.norm(s.particles.velocity[fluid], axis=1)
+        if s.step_index % stride == 0 and s.time >= 0.5 * case.time.end_time - 1e-9:
+            exact = rho * g * (height - s.particles.position[fluid, 1])
+            p = s.particles.pressure_raw[fluid]
+            snapshots.append(float(np.sqrt(((p - exact) ** 2).sum() / (exact ** 2).sum())))
+            pressures.append(p.copy())
+            exacts.append(exact)
+        return {"mean": float(v.mean()), "max": float(v.max())}
+
+    failure = _run(sim, record, sample)
+    t = np.asarray(record.time)
+    mean_speed = record.array("mean")
+    out = {"case": TANK_CASE, "preset": preset, "l0": case.particles.spacing,
+           "dt": case.time.dt, "end_time": case.time.end_time, "n_fluid": int(fluid.sum()),
+           "status": "ok" if failure is None else "failed", "message": failure,
+           "t_end": float(t[-1]), "wall_s": _time.perf_counter() - start, "seed": seed,
+           "speed_end": float(mean_speed[-1]), "speed_max_end": float(record.array("max")[-1])}
+    for mark in (1.0, 2.0, 5.0, 10.0):  # the mean speed at these times, where reached
+        k = np.searchsorted(t, mark - 1e-9)
+        if mark <= case.time.end_time and k < t.size:
+            out[f"speed_at_{mark:g}s"] = float(mean_speed[k])
+    if snapshots:
+        P, E = np.mean(pressures, axis=0), np.mean(exacts, axis=0)
+        out["l2_snapshots"] = float(np.mean(snapshots))
+        out["l2_time_mean"] = float(np.sqrt(((P - E) ** 2).sum() / (E ** 2).sum()))
     return out
 
 
@@ -415,6 +482,69 @@ def run_presets(presets=None, level: str = "coarse", log=print) -> list[dict]:
     return rows
 
 
+# Resolutions of the tank's convergence check (l0 and dt divided by these) and the long run.
+TANK_FACTORS = (1, 2, 4)
+TANK_LONG = 10.0
+
+
+def run_tank_study(presets, recommended: str = RECOMMENDED_PRESET, log=print) -> dict:
+    """The tank at rest for 1 s with every preset at l0 = 0.025 m; for the recommended preset
+    also 10 s and the three resolutions of TANK_FACTORS."""
+    out = {"presets": [], "long": None, "levels": []}
+    for preset in presets:
+        out["presets"].append(run_tank(preset))
+        if log is not None:
+            r = out["presets"][-1]
+            log(f"tank {preset}: {r['status']} ({r['wall_s']:.1f} s)")
+    out["long"] = run_tank(recommended, end_time=TANK_LONG, every=0.1)
+    for factor in TANK_FACTORS:
+        out["levels"].append(run_tank(recommended, factor=factor))
+        if log is not None:
+            log(f"tank {recommended} l0/{factor}: {out['levels'][-1]['wall_s']:.1f} s")
+    return out
+
+
+def _tank_section(tank: dict) -> list[str]:
+    def speed(r, key="speed_at_1s"):
+        return "failed" if r["status"] != "ok" else f"{1000 * r[key]:.1f}"
+
+    def l2(r, key):
+        return "–" if key not in r else f"{100 * r[key]:.2f}"
+
+    lines = ["## The tank at rest", "",
+             f"The built-in `{TANK_CASE}` case (0.5 m of water in a 0.5 m wide tank, l0 = "
+             f"{TANK_L0:g} m, dt = {TANK_DT:g} s, 1 s): the mean and largest fluid speed at 1 s "
+             "(against sqrt(g H) = 2.2 m/s), and the L2 error of the raw pressure against "
+             "rho g (H - y), H the initial top row, for the snapshots every 0.01 s of the "
+             "second half and for their time mean. Targets: mean speed <= 5 mm/s, snapshot L2 "
+             "<= 2 %, time-mean L2 <= 1 %.", "",
+             "| preset | mean speed at 1 s [mm/s] | largest speed [mm/s] | snapshot L2 [%] | "
+             "time-mean L2 [%] | wall time [s] |", "|---|---|---|---|---|---|"]
+    for r in tank["presets"]:
+        lines.append(f"| {r['preset']} | {speed(r)}{_mark(r.get('speed_at_1s', 1), TANK_SPEED_TARGET)} | "
+                     f"{speed(r, 'speed_max_end')} | "
+                     f"{l2(r, 'l2_snapshots')}{_mark(r.get('l2_snapshots', 1), TANK_SNAPSHOT_TARGET)} | "
+                     f"{l2(r, 'l2_time_mean')}{_mark(r.get('l2_time_mean', 1), TANK_MEAN_TARGET)} | "
+                     f"{r['wall_s']:.0f} |")
+    long = tank["long"]
+    if long is not None:
+        marks = [k for k in ("speed_at_1s", "speed_at_2s", "speed_at_5s", "speed_at_10s")
+                 if k in long]
+        lines += ["", f"`{long['preset']}` for {long['end_time']:g} s: mean speed "
+                  + ", ".join(f"{1000 * long[k]:.2f} mm/s at {k[9:-1]} s" for k in marks)
+                  + f"; snapshot L2 over 5-10 s {l2(long, 'l2_snapshots')} %, time mean "
+                  f"{l2(long, 'l2_time_mean')} % ({long['status']}, {long['wall_s']:.0f} s)."]
+    if tank["levels"]:
+        lines += ["", f"`{tank['levels'][0]['preset']}` at three resolutions (1 s):", "",
+                  "| l0 [m] | dt [s] | fluid particles | mean speed at 1 s [mm/s] | snapshot L2 "
+                  "[%] | time-mean L2 [%] | wall time [s] |", "|---|---|---|---|---|---|---|"]
+        for r in tank["levels"]:
+            lines.append(f"| {r['l0']:g} | {r['dt']:g} | {r['n_fluid']} | {speed(r)} | "
+                         f"{l2(r, 'l2_snapshots')} | {l2(r, 'l2_time_mean')} | "
+                         f"{r['wall_s']:.0f} |")
+    return lines + [""]
+
+
 # ---------------------------------------------------------------------- report
 FINDINGS_MARK = "<!-- findings: kept when the table is regenerated -->"
 
@@ -429,10 +559,11 @@ def _mark(value, target):
     return " ✓" if abs(value) <= target else " ✗"
 
 
-def markdown(sections, command: str) -> str:
-    """The report: one header, then per level (level, preset rows, gradient rows) the tables."""
+def markdown(sections, command: str, tank: dict | None = None) -> str:
+    """The report: one header, then per level (level, preset rows, gradient rows) the tables,
+    then the tank at rest."""
     lines = [
-        "# Analytic verification: elliptical drop and standing wave (issue 13)", "",
+        "# Analytic verification: elliptical drop, standing wave, tank at rest (issue 13)", "",
         f"Made by `MPSFLOW_THREADS=1 {command}`.", "",
         "Cases: `elliptical-drop` (Monaghan 1994, J. Comput. Phys. 110, 399-406; R = 1 m, "
         "A0 = 100 1/s, to t = 0.0076 s as in PySPH's `pysph/examples/elliptical_drop.py`; no "
@@ -443,6 +574,8 @@ def markdown(sections, command: str) -> str:
         "1 %, period within 2 % (✓ / ✗). Errors are signed, at the drop's end time.", ""]
     for level, rows, gradient_rows in sections:
         lines += _level_section(level, rows, gradient_rows)
+    if tank is not None:
+        lines += _tank_section(tank)
     return "\n".join(lines) + "\n"
 
 
@@ -483,7 +616,8 @@ def _level_section(level: str, rows: list[dict], gradient_rows: list[dict] | Non
         lines.append("| " + " | ".join(cells) + " |")
     if gradient_rows:
         lines += ["", "Momentum by gradient model (the drop with the preset's scheme but "
-                  "`scheme.gradient` set; only `cmps` has antisymmetric pair terms):", "",
+                  "`scheme.gradient` set; `cmps` and `symmetric` have antisymmetric pair "
+                  "terms):", "",
                   "| scheme | max \\|Σ m u - Σ m u(0)\\| / (M A0 R) | semi-axis error a / b [%] "
                   "| area error [%] | status |", "|---|---|---|---|---|"]
         for r in gradient_rows:
@@ -529,7 +663,8 @@ def main(argv: list[str] | None = None) -> int:
     import argparse
 
     parser = argparse.ArgumentParser(prog="python -m mpsflow.studies.analytic")
-    parser.add_argument("--presets", nargs="+", choices=list(PRESETS), default=list(PRESETS))
+    parser.add_argument("--presets", nargs="+", choices=list(PRESETS),
+                        default=[p for p in PRESETS if p not in DIAGNOSTIC_PRESETS])
     parser.add_argument("--level", nargs="+", choices=list(LEVELS), default=["coarse"])
     parser.add_argument("--out", type=Path, required=True, help="folder for results.json and "
                         "analytic.md")
@@ -537,22 +672,28 @@ def main(argv: list[str] | None = None) -> int:
                         "(e.g. docs/analytic.md)")
     parser.add_argument("--no-gradients", action="store_true", help="skip the drop runs "
                         "with each gradient model")
+    parser.add_argument("--no-tank", action="store_true", help="skip the tank at rest")
     args = parser.parse_args(argv)
+    args.presets = [p for p in args.presets if p not in DIAGNOSTIC_PRESETS]
     sections = []
     for level in args.level:
         rows = run_presets(args.presets, level)
         gradient_rows = [] if args.no_gradients else run_gradients(level)
         sections.append((level, rows, gradient_rows))
+    tank = None if args.no_tank else run_tank_study(args.presets)
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "results.json").write_text(json.dumps(
-        {level: {"presets": rows, "gradients": g} for level, rows, g in sections}, indent=1),
-        encoding="utf-8")
+    results = {level: {"presets": rows, "gradients": g} for level, rows, g in sections}
+    results["tank"] = tank
+    (args.out / "results.json").write_text(json.dumps(results, indent=1), encoding="utf-8")
+    default = [p for p in PRESETS if p not in DIAGNOSTIC_PRESETS]
     shown = ["python -m mpsflow.studies.analytic"] + (
-        ["--presets", *args.presets] if args.presets != list(PRESETS) else []) + (
-        ["--no-gradients"] if args.no_gradients else []) + [
-        "--level", *args.level, "--out", str(args.out)] + (
-        ["--doc", str(args.doc)] if args.doc else [])
-    text = markdown(sections, " ".join(shown))
+        ["--presets", *args.presets] if args.presets != default else []) + (
+        ["--no-gradients"] if args.no_gradients else []) + (
+        ["--no-tank"] if args.no_tank else []) + [
+        "--level", *args.level, "--out", "OUT"] + (
+        ["--doc", "docs/analytic.md" if args.doc.name == "analytic.md" else str(args.doc)]
+        if args.doc else [])
+    text = markdown(sections, " ".join(shown), tank)
     write_doc(args.out / "analytic.md", text)
     if args.doc is not None:
         write_doc(args.doc, text)

@@ -1,13 +1,17 @@
 """Remedies for near-surface negative pressure, compared on the same cases.
 
-    mpsflow compare --presets standard,textbook,tanaka-masunaga,khayyer-gotoh,truncation-aware
+    mpsflow compare --presets standard,textbook,tanaka-masunaga,khayyer-gotoh,truncation-aware,consistent
 
 For every preset, at the same resolution and on the same machine:
 
 * hydrostatic tank (0.5 m of water, l0 = 0.025 m, 1.0 s): over the settled window t >= 0.5 s,
   the L2 error (mps-notes 2.4) of the time-averaged pressure against rho g (H_eff - y), the
   mean of the instantaneous L2 errors, and the standard deviation of a bottom probe, all
-  normalised; H_eff is the initial top row;
+  normalised; H_eff is the initial top row; and the mean fluid speed at 1.0 s (a tank at rest
+  must stay at rest);
+* elliptical drop (Monaghan 1994; the built-in case at l0 = R/20, to t = 0.0076 s): the larger
+  of the two semi-axis errors and the area error against the ODE, from the second moments of
+  the first and last frames (:mod:`mpsflow.studies.analytic`);
 * the paper's Table-3 grid (dL = 0.012/0.010/0.008, re = 2.1/3.1/4.1 dL, dt = 0.0005 s,
   0.01 s): the share of fluid particles with raw P < 0 at the end (the study's metric);
 * dam break (the paper's case, 0.3 s): the largest |Z - Z_MM| over every Martin & Moyce set at
@@ -36,9 +40,10 @@ from .tables import md_table as _md_table
 from .sweep import SweepCase, run_sweep
 
 DEFAULT_PRESETS = ["standard", "textbook", "tanaka-masunaga", "khayyer-gotoh",
-                   "truncation-aware"]
+                   "truncation-aware", "consistent"]
 HYDRO_END, HYDRO_SETTLED = 1.0, 0.5
 DAM_END = 0.3
+DROP_END = 0.0076
 
 
 def _case(builtin: str, preset: str, overrides: dict):
@@ -60,6 +65,9 @@ def plan_compare(presets: list[str], out: Path) -> dict[str, dict[str, list[Swee
         dam = _case("dam-break", preset, {**quiet, "time.end_time": DAM_END,
                                           "output.interval": 0.002,
                                           "output.figure_times": [0.02]})
+        drop = _case("elliptical-drop", preset, {**quiet, "time.end_time": DROP_END,
+                                                 "output.interval": DROP_END,
+                                                 "output.figure_times": [DROP_END]})
         grid = []
         for dl in SPACINGS:
             for re in RADII:
@@ -73,6 +81,7 @@ def plan_compare(presets: list[str], out: Path) -> dict[str, dict[str, list[Swee
         plan[preset] = {
             "hydrostatic": [SweepCase(f"{preset}/hydrostatic", {}, hydro, root / "hydrostatic")],
             "dam-break": [SweepCase(f"{preset}/dam-break", {}, dam, root / "dam-break")],
+            "drop": [SweepCase(f"{preset}/elliptical-drop", {}, drop, root / "elliptical-drop")],
             "grid": grid,
         }
     return plan
@@ -94,6 +103,7 @@ def hydrostatic_metrics(directory: Path) -> dict:
         fluid = f["kind"][:] == FLUID
         pos = f["position"][:][:, fluid]
         pres = f["pressure_raw"][:][:, fluid]
+        speed_end = float(np.linalg.norm(f["velocity"][-1][fluid], axis=1).mean())
     h_eff = pos[0, :, 1].max()
     window = t >= HYDRO_SETTLED - 1e-9
     exact = rho * g * (h_eff - pos[window, :, 1])
@@ -107,7 +117,31 @@ def hydrostatic_metrics(directory: Path) -> dict:
     scale = rho * g * h_eff
     return {"hydro_l2_time_mean": l2_mean, "hydro_l2_snapshots": float(snapshot.mean()),
             "hydro_probe_std": float(np.std(series) / scale),
-            "hydro_probe_mean_error": float((series.mean() - rho * g * (h_eff - l0)) / scale)}
+            "hydro_probe_mean_error": float((series.mean() - rho * g * (h_eff - l0)) / scale),
+            "tank_speed_end": speed_end}
+
+
+def drop_metrics(directory: Path) -> dict:
+    """Semi-axis and area errors of the drop at its last frame, against the ODE."""
+    from ..config import load_case
+    from .analytic import area_ratio, ellipse_axes, second_moments, solve_drop
+
+    case = load_case(directory / "case.toml")
+    body = case.geometry.bodies["drop"]
+    R, A0 = float(body.radius), float(np.asarray(body.velocity_gradient, float)[1, 1])
+    with h5py.File(directory / "frames.h5", "r") as f:
+        t = f["time"][:]
+        fluid = f["kind"][:] == FLUID
+        first, last = f["position"][0][fluid], f["position"][-1][fluid]
+    if t[0] > 0.0 or t[-1] < DROP_END - 1e-9:
+        raise ValueError(f"{directory}: frames do not span t = 0 to {DROP_END} s")
+    C0 = second_moments(first)
+    a, b = ellipse_axes(last, C0, R)
+    exact = solve_drop([t[-1]], A0, R)
+    err_a, err_b = a / exact["a"][0] - 1.0, b / exact["b"][0] - 1.0
+    return {"drop_axis_error": float(max(abs(err_a), abs(err_b))),
+            "drop_a_error": float(err_a), "drop_b_error": float(err_b),
+            "drop_area_error": float(area_ratio(last, C0) - 1.0)}
 
 
 def dam_break_metrics(directory: Path) -> dict:
@@ -163,6 +197,10 @@ def run_compare(out: Path, presets: list[str] | None = None, workers: int = 2,
         r = status[str(dam.directory)]
         row.update(dam_break_metrics(dam.directory) if r.status != "failed"
                    else {"dam_failed": r.message})
+        drop = groups["drop"][0]
+        r = status[str(drop.directory)]
+        row.update(drop_metrics(drop.directory) if r.status != "failed"
+                   else {"drop_failed": r.message})
         grid_ok = [c.directory for c in groups["grid"] if status[str(c.directory)].status != "failed"]
         if len(grid_ok) == len(groups["grid"]):
             row.update(grid_metrics(grid_ok))
@@ -188,6 +226,9 @@ COLUMNS = [("preset", "preset", "{}"),
            ("hydro_l2_time_mean", "hydro L2 (time mean) [%]", "{:.1f}", 100),
            ("hydro_l2_snapshots", "hydro L2 (snapshots) [%]", "{:.1f}", 100),
            ("hydro_probe_std", "hydro probe std / rho g H [%]", "{:.2f}", 100),
+           ("tank_speed_end", "tank speed at 1 s [mm/s]", "{:.1f}", 1000),
+           ("drop_axis_error", "drop semi-axis error [%]", "{:.1f}", 100),
+           ("drop_area_error", "drop area error [%]", "{:+.1f}", 100),
            ("grid_neg_share_mean", "Table-3 grid P<0 mean [%]", "{:.2f}", 100),
            ("grid_neg_share_max", "grid P<0 max [%]", "{:.1f}", 100),
            ("grid_reduction_vs_standard", "reduction vs standard", "{:.1f}x"),
@@ -205,9 +246,10 @@ def _cell(row: dict, spec) -> str:
         if value is None:
             return "no P<0 left"
         return fmt.format(value * scale) if not isinstance(value, str) else value
-    failed = [k for k in ("hydro_failed", "dam_failed", "grid_failed") if k in row]
-    group = {"hydro": "hydro", "grid": "grid", "front": "dam", "dam": "dam", "seconds": "dam",
-             "ppe": "dam"}.get(key.split("_")[0], "")
+    failed = [k for k in ("hydro_failed", "dam_failed", "grid_failed", "drop_failed")
+              if k in row]
+    group = {"hydro": "hydro", "tank": "hydro", "grid": "grid", "front": "dam", "dam": "dam",
+             "seconds": "dam", "ppe": "dam", "drop": "drop"}.get(key.split("_")[0], "")
     return "failed" if any(f.startswith(group) for f in failed) else "–"
 
 

@@ -425,7 +425,7 @@ def _analytic(work: Path, workers: int, root: Path) -> Products:
 
 TARGETS: dict[str, Target] = {t.name: t for t in [
     Target("remedies", "mpsflow compare --presets standard,textbook,tanaka-masunaga,"
-           "khayyer-gotoh,truncation-aware --workers 1", ("docs/remedies.md",), _remedies,
+           "khayyer-gotoh,truncation-aware,consistent --workers 1", ("docs/remedies.md",), _remedies,
            "26 s (1 worker; 71 s with the other core busy)", checked=True, volatile=("ms/step",),
            files=("docs/figures/remedies/",)),
     Target("validation", "mpsflow validate --resolution coarse --workers 1",

@@ -14,13 +14,47 @@ DESCRIPTIONS = {
     "tanaka-masunaga": "Tanaka & Masunaga (2010): divergence source + 0.01 x density term on "
                        "n^k, neighbour-count surface (0.80), kappa = 0.45e-9, P-hat, clamping, "
                        "collision",
-    "khayyer-gotoh": "Khayyer & Gotoh (2009-2011): HS source with ECS, corrected (GC) "
-                     "gradient with P-hat, clamping, collision",
+    "khayyer-gotoh": "Khayyer & Gotoh (2009-2012): HS source with ECS, the higher-order "
+                     "Laplacian HL, corrected (GC) gradient with P-hat, clamping, collision",
     "truncation-aware": "this project: the density-deficit term only where the kernel has "
                         "full support (N >= N0), the change over the step (velocity "
                         "divergence) everywhere; gamma = 0.01, kappa = 0.45e-9, "
                         "neighbour-count surface, P-hat, clamping, collision",
+    "consistent": "this project: the truncation-aware source (gamma = 0.02) on operators "
+                  "exact for linear fields where the kernel is cut: the corrected divergence "
+                  "and the corrected (GC) gradient, walls at the fluid's hydrostatically "
+                  "extended pressure (Adami et al. 2012), Fickian shifting (Lind et al. 2012; "
+                  "A = 2 of Skillen et al. 2013) and a velocity filter (0.2) that leaves linear "
+                  "fields alone",
 }
+
+# The targets of issue 13 ("Done means"), each with the row key it reads.
+TARGETS = [
+    ("negative-pressure share cut >= 100x vs standard", "grid_reduction_vs_standard", 100.0),
+    ("hydrostatic snapshot L2 <= 2 %", "hydro_l2_snapshots", 0.02),
+    ("tank-at-rest mean speed <= 5 mm/s at 1 s", "tank_speed_end", 0.005),
+    ("drop semi-axis error <= 1 %", "drop_axis_error", 0.01),
+    ("dam-break front within tolerance", "front_max_abs_dZ", FRONT_TOLERANCE),
+]
+
+
+def target_verdicts(row: dict) -> list[tuple[str, bool, str]]:
+    """(target, met, the measured value as shown) for each target of issue 13."""
+    out = []
+    for name, key, limit in TARGETS:
+        if key not in row:
+            out.append((name, False, "failed"))
+            continue
+        value = row[key]
+        if key == "grid_reduction_vs_standard":
+            met = value is None or value >= limit
+            shown = "no P<0 left" if value is None else f"{value:.1f}x"
+        else:
+            met = value <= limit
+            shown = (f"{1000 * value:.1f} mm/s" if key == "tank_speed_end"
+                     else f"{value:.3f}" if key == "front_max_abs_dZ" else f"{100 * value:.2f} %")
+        out.append((name, met, shown))
+    return out
 
 
 def _passes(row: dict) -> dict:
@@ -45,35 +79,43 @@ def write_remedies_report(out: Path, table: dict) -> Path:
     for preset in table:
         lines.append(f"* `{preset}`: {DESCRIPTIONS.get(preset, '')}")
     lines += ["", "## Results", "", compare_md,
-              "Metrics: hydrostatic tank 1.0 s, window t >= 0.5 s; Table-3 grid share of fluid "
+              "Metrics: hydrostatic tank 1.0 s, window t >= 0.5 s, and its mean fluid speed "
+              "in the frame at 1.0 s; elliptical drop at l0 = R/20 to t = 0.0076 s, semi-axes "
+              "and area from the second moments against the ODE; Table-3 grid share of fluid "
               "particles with raw P < 0 at 0.01 s, averaged over the nine cells; dam break "
               f"0.3 s, largest |Z - Z_MM| over the four Martin & Moyce sets at T = 1.0-2.5 "
               f"(tolerance {FRONT_TOLERANCE}); probe noise = std of the probe minus its "
               "11-sample running mean; ms/step is measured while the other workers run cases "
               "too, so it compares presets, not machines.", "",
-              "## The issue's target, per preset", "",
-              "| preset | grid share cut >= 10x | front within tolerance | hydro L2 <= 5 % |",
-              "|---|---|---|---|"]
-    yes = {True: "yes", False: "no"}
-    meeting = []
+              "## The targets of issue 13, per preset", "",
+              "Each cell: the measured value, ✓ where it meets the target, ✗ where not.", "",
+              "| preset | " + " | ".join(t[0] for t in TARGETS) + " |",
+              "|---|" + "---|" * len(TARGETS)]
+    all_five = []
     for preset, row in table.items():
-        ok = _passes(row)
-        if all(ok.values()):
-            meeting.append(preset)
-        lines.append(f"| {preset} | {yes[ok['grid_10x']]} | {yes[ok['front']]} | "
-                     f"{yes[ok['hydro_5pct']]} |")
-    lines += ["", "## Recommendation", ""]
+        verdicts = target_verdicts(row)
+        if all(met for _, met, _ in verdicts):
+            all_five.append(preset)
+        lines.append(f"| {preset} | " + " | ".join(
+            f"{shown} {'✓' if met else '✗'}" for _, met, shown in verdicts) + " |")
+    lines += ["", "Earlier targets (the first remedies issue): share cut >= 10x, front within "
+              "tolerance, time-mean hydrostatic L2 <= 5 %.", "", "## Recommendation", ""]
+    if all_five:
+        lines.append(f"* Meets every target of issue 13: {', '.join(f'`{p}`' for p in all_five)}.")
+    else:
+        lines.append("* No preset meets every target of issue 13 in this run; the table says "
+                     "which target each misses and by how much.")
+    meeting = [p for p, r in table.items() if all(_passes(r).values())]
     stable = [p for p, r in table.items() if _passes(r)["front"] and "hydro_l2_time_mean" in r]
     if meeting:
-        lines.append(f"* Meets all three targets: {', '.join(f'`{p}`' for p in meeting)}.")
-    else:
-        lines.append("* No preset meets all three targets in this run; see the table for the "
-                     "trade-off.")
+        lines.append(f"* Meets the three earlier targets: "
+                     f"{', '.join(f'`{p}`' for p in meeting)}.")
     if stable:
-        best_neg = min(stable, key=lambda p: table[p].get("grid_neg_share_mean", 1.0))
+        least = min(table[p].get("grid_neg_share_mean", 1.0) for p in stable)
+        best_neg = [p for p in stable if table[p].get("grid_neg_share_mean", 1.0) == least]
         best_hydro = min(stable, key=lambda p: table[p]["hydro_l2_time_mean"])
         lines.append(f"* Fewest spurious negative pressures with a correct dam-break front: "
-                     f"`{best_neg}`.")
+                     f"{', '.join(f'`{p}`' for p in best_neg)}.")
         lines.append(f"* Most accurate hydrostatic pressure with a correct dam-break front: "
                      f"`{best_hydro}`.")
     failed = [p for p, r in table.items() if any(k.endswith("_failed") for k in r)]
@@ -81,13 +123,13 @@ def write_remedies_report(out: Path, table: dict) -> Path:
         lines.append(f"* Runs that failed (the solve diverged): {', '.join(failed)}; "
                      "their messages are in `compare.json`.")
     kg = table.get("khayyer-gotoh", {})
-    if kg and not all(_passes(kg).values()):
-        lines.append("* `khayyer-gotoh` does not behave here as its papers report: the HS+ECS "
-                     "source with the corrected gradient removes the negative pressure but "
-                     "misses the front or the hydrostatic target (see the table). The ECS "
-                     "coefficients and the HL Laplacian of the original are not verified or "
-                     "not implemented (mps-notes 3.6), so this is our reading of the method, "
-                     "not a verdict on it.")
+    if kg and not all(met for _, met, _ in target_verdicts(kg)):
+        lines.append("* `khayyer-gotoh` (HS + ECS + HL + GC) removes the negative pressure but "
+                     "misses the targets marked ✗ above. Its HS, HL and ECS forms are those of "
+                     "the papers as OpenMps implements them (mps-notes 3.6); the CMPS part of "
+                     "the papers' combination is not in it, since the printed CMPS pair term "
+                     "gives no gradient for a hydrostatic pressure (`scheme.gradient = cmps`, "
+                     "tests/test_consistent_operators.py).")
     lines += ["", "## Design of the truncation-aware source", "",
               "The paper traces the negative pressure to eq. (9) comparing n* of a particle "
               "just below the surface with the bulk n0: its kernel is cut by the surface, so "

@@ -1,0 +1,57 @@
+"""Does a scheme hold the paper's dam break at a fine spacing? Prints p_max and max |u| of the
+fluid every 10 steps (--every).
+
+    MPSFLOW_THREADS=1 python benchmarks/fine_stability.py --spacing 0.00078125 --steps 60 --preset consistent
+
+Δt = 0.001 s × l0 / 0.025 m (the Courant number of the paper's case, as `mpsflow bench`);
+without --preset the case's own scheme (the built-in dam break: the paper's PPE with mps.c's
+stabilisers, κ = 0), which diverges here (docs/speed.md, "Stability at fine resolution")."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from mpsflow.config import load_case
+from mpsflow.errors import SimulationError
+from mpsflow.simulation import Simulation
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--spacing", type=float, default=0.00078125)
+    parser.add_argument("--steps", type=int, default=60)
+    parser.add_argument("--preset", default=None)
+    parser.add_argument("--every", type=int, default=10, help="report every N steps")
+    args = parser.parse_args()
+    dt = 0.001 * args.spacing / 0.025
+    case = load_case("dam-break", {"particles.spacing": args.spacing, "time.dt": dt,
+                                   "time.end_time": args.steps * dt, "output.vtu": False,
+                                   "output.hdf5": False, "output.figures": False},
+                     preset=args.preset)
+    sim = Simulation(case)
+    fluid = sim.particles.kind == 0
+    print(f"{args.preset or 'case scheme'}: {sim.particles.n:,} particles, dt = {dt:g} s",
+          flush=True)
+    start = time.perf_counter()
+
+    def report(s, stats):
+        if s.step_index % args.every == 0:
+            speed = np.linalg.norm(s.particles.velocity[fluid], axis=1).max()
+            print(f"step {s.step_index}: p_max = {s.particles.pressure_raw[fluid].max():.0f} "
+                  f"Pa, max |u| = {speed:.3f} m/s, PPE iterations {stats.ppe_iterations}, "
+                  f"{time.perf_counter() - start:.0f} s", flush=True)
+
+    sim.callbacks.append(report)
+    try:
+        sim.run()
+    except SimulationError as err:
+        print(f"stopped: {err}")
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
