@@ -363,9 +363,12 @@ def run_wave(preset: str, level: str = "coarse", case: CaseConfig | None = None,
     return out
 
 
-def tank_case(preset: str, factor: float = 1.0, end_time: float = 1.0) -> CaseConfig:
-    """The built-in tank at rest with l0 and dt divided by ``factor``."""
-    return load_case(TANK_CASE, {"particles.spacing": TANK_L0 / factor,
+def tank_case(preset: str, factor: float = 1.0, end_time: float = 1.0,
+              dim: int = 2) -> CaseConfig:
+    """The built-in tank at rest (``hydrostatic``, or ``hydrostatic-3d`` for dim = 3) with l0
+    and dt divided by ``factor``."""
+    return load_case(TANK_CASE if dim == 2 else TANK_CASE + "-3d",
+                     {"particles.spacing": TANK_L0 / factor,
                                  "time.dt": TANK_DT / factor, "time.end_time": end_time,
                                  "output.vtu": False, "output.hdf5": False,
                                  "output.figures": False}, preset=preset)
@@ -375,7 +378,8 @@ def run_tank(preset: str, factor: float = 1.0, end_time: float = 1.0, seed: int 
              case: CaseConfig | None = None, every: float = 0.01) -> dict:
     """A tank at rest must stay at rest: the mean and largest fluid speed every ``every`` s,
     and the L2 error of the pressure against rho g (H - y), H the initial top row (mps-notes
-    2.4), of each snapshot and of the time-mean pressure, over the second half of the run."""
+    2.4), of each snapshot and of the time-mean pressure, over the second half of the run. The
+    vertical is the last axis (y in 2D, z in 3D)."""
     from ..simulation import Simulation
 
     case = case or tank_case(preset, factor, end_time)
@@ -384,14 +388,14 @@ def run_tank(preset: str, factor: float = 1.0, end_time: float = 1.0, seed: int 
     sim = Simulation(case)
     fluid = sim.particles.kind == 0
     _perturb(sim, fluid, seed)
-    height = float(sim.particles.position[fluid, 1].max())
+    height = float(sim.particles.position[fluid, -1].max())
     stride = max(1, int(round(every / case.time.dt)))
     record, snapshots, pressures, exacts = Record(), [], [], []
 
     def sample(s):
         v = np.linalg.norm(s.particles.velocity[fluid], axis=1)
         if s.step_index % stride == 0 and s.time >= 0.5 * case.time.end_time - 1e-9:
-            exact = rho * g * (height - s.particles.position[fluid, 1])
+            exact = rho * g * (height - s.particles.position[fluid, -1])
             p = s.particles.pressure_raw[fluid]
             snapshots.append(float(np.sqrt(((p - exact) ** 2).sum() / (exact ** 2).sum())))
             pressures.append(p.copy())
@@ -401,7 +405,7 @@ def run_tank(preset: str, factor: float = 1.0, end_time: float = 1.0, seed: int 
     failure = _run(sim, record, sample)
     t = np.asarray(record.time)
     mean_speed = record.array("mean")
-    out = {"case": TANK_CASE, "preset": preset, "l0": case.particles.spacing,
+    out = {"case": case.name, "dim": case.dim, "preset": preset, "l0": case.particles.spacing,
            "dt": case.time.dt, "end_time": case.time.end_time, "n_fluid": int(fluid.sum()),
            "status": "ok" if failure is None else "failed", "message": failure,
            "t_end": float(t[-1]), "wall_s": _time.perf_counter() - start, "seed": seed,
@@ -482,15 +486,18 @@ def run_presets(presets=None, level: str = "coarse", log=print) -> list[dict]:
     return rows
 
 
-# Resolutions of the tank's convergence check (l0 and dt divided by these) and the long run.
+# Resolutions of the tank's convergence check (l0 and dt divided by these), the long run, and
+# the 3D tank's duration (8,000 fluid particles: about 3.5 min per second of it here).
 TANK_FACTORS = (1, 2, 4)
 TANK_LONG = 10.0
+TANK_3D_END = 0.5
+TANK_3D_PRESETS = ("textbook", RECOMMENDED_PRESET)
 
 
 def run_tank_study(presets, recommended: str = RECOMMENDED_PRESET, log=print) -> dict:
     """The tank at rest for 1 s with every preset at l0 = 0.025 m; for the recommended preset
     also 10 s and the three resolutions of TANK_FACTORS."""
-    out = {"presets": [], "long": None, "levels": []}
+    out = {"presets": [], "long": None, "levels": [], "3d": []}
     for preset in presets:
         out["presets"].append(run_tank(preset))
         if log is not None:
@@ -501,6 +508,10 @@ def run_tank_study(presets, recommended: str = RECOMMENDED_PRESET, log=print) ->
         out["levels"].append(run_tank(recommended, factor=factor))
         if log is not None:
             log(f"tank {recommended} l0/{factor}: {out['levels'][-1]['wall_s']:.1f} s")
+    for preset in TANK_3D_PRESETS:
+        out["3d"].append(run_tank(preset, case=tank_case(preset, end_time=TANK_3D_END, dim=3)))
+        if log is not None:
+            log(f"tank 3D {preset}: {out['3d'][-1]['wall_s']:.1f} s")
     return out
 
 
@@ -542,6 +553,16 @@ def _tank_section(tank: dict) -> list[str]:
             lines.append(f"| {r['l0']:g} | {r['dt']:g} | {r['n_fluid']} | {speed(r)} | "
                          f"{l2(r, 'l2_snapshots')} | {l2(r, 'l2_time_mean')} | "
                          f"{r['wall_s']:.0f} |")
+    if tank.get("3d"):
+        lines += ["", f"The 3D tank (`{TANK_CASE}-3d`: 0.5 m of water in a 0.5 m x 0.5 m tank, "
+                  f"l0 = {TANK_L0:g} m, 8,000 fluid particles) for {TANK_3D_END:g} s; the "
+                  "speed and the snapshots (over its second half) at its end:", "",
+                  "| preset | mean speed [mm/s] | largest speed [mm/s] | snapshot L2 [%] | "
+                  "time-mean L2 [%] | wall time [s] |", "|---|---|---|---|---|---|"]
+        for r in tank["3d"]:
+            lines.append(f"| {r['preset']} | {speed(r, 'speed_end')} | "
+                         f"{speed(r, 'speed_max_end')} | {l2(r, 'l2_snapshots')} | "
+                         f"{l2(r, 'l2_time_mean')} | {r['wall_s']:.0f} |")
     return lines + [""]
 
 

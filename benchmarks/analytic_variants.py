@@ -1,0 +1,69 @@
+"""One scheme option changed at a time on the analytic cases (the exploration behind the
+findings of docs/analytic.md).
+
+    MPSFLOW_THREADS=1 python benchmarks/analytic_variants.py drop --preset truncation-aware \
+        --level fine --set scheme.divergence=corrected --set scheme.gradient=corrected
+    MPSFLOW_THREADS=1 python benchmarks/analytic_variants.py tank --preset consistent \
+        --end 3 --set scheme.shifting=0
+
+Each ``--set KEY=VALUE`` (a scheme key; VALUE read as TOML, a bare word as a string) changes the preset's scheme; several
+apply together. ``drop`` prints the semi-axis and area errors at t = 0.0076 s and the inner n/n0;
+``tank`` the mean fluid speed at 1, 2, 5 and 10 s (where reached) and the snapshot L2 error of
+the second half."""
+
+from __future__ import annotations
+
+import argparse
+import tomllib
+
+from mpsflow.studies import analytic as an
+
+
+def _scheme_changes(pairs: list[str]) -> dict:
+    changes = {}
+    for pair in pairs:
+        key, _, value = pair.partition("=")
+        if not key.startswith("scheme."):
+            raise SystemExit(f"--set {pair}: only scheme keys are varied here")
+        try:
+            changes[key.split(".", 1)[1]] = tomllib.loads(f"v = {value}")["v"]
+        except tomllib.TOMLDecodeError:  # a bare word: a string such as corrected
+            changes[key.split(".", 1)[1]] = value
+    return changes
+
+
+def _with_scheme(case, changes: dict):
+    return case.model_copy(update={"scheme": case.scheme.model_copy(update=changes)})
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("case", choices=["drop", "tank"])
+    parser.add_argument("--preset", default=an.RECOMMENDED_PRESET)
+    parser.add_argument("--level", choices=list(an.LEVELS), default="coarse")
+    parser.add_argument("--end", type=float, default=1.0, help="tank: end time [s]")
+    parser.add_argument("--factor", type=float, default=1.0,
+                        help="tank: l0 and dt divided by this")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    args = parser.parse_args()
+    changes = _scheme_changes(args.set)
+    label = f"{args.preset} {' '.join(args.set) or '(as the preset)'}"
+    if args.case == "drop":
+        case = _with_scheme(an.drop_case(args.preset, args.level), changes)
+        r = an.run_drop(args.preset, args.level, case=case)
+        print(f"{label}, {args.level}: a {100 * r['a_error_end']:+.2f} %, b "
+              f"{100 * r['b_error_end']:+.2f} %, area {100 * r['area_error_end']:+.2f} %, inner "
+              f"n/n0 - 1 {100 * r['number_density_error_end']:+.1f} %, largest axis error over "
+              f"the run {100 * r['axis_error_max']:.1f} % ({r['status']})")
+    else:
+        case = _with_scheme(an.tank_case(args.preset, factor=args.factor, end_time=args.end),
+                            changes)
+        r = an.run_tank(args.preset, case=case, every=0.1)
+        speeds = ", ".join(f"{1000 * v:.2f} mm/s at {k[9:-1]} s" for k, v in r.items()
+                           if k.startswith("speed_at_"))
+        print(f"{label}: mean speed {speeds}; snapshot L2 {100 * r.get('l2_snapshots', 0):.2f} "
+              f"% ({r['status']})")
+
+
+if __name__ == "__main__":
+    main()
