@@ -175,7 +175,8 @@ def test_corrected_divergence_is_exact_for_linear_velocity_fields(dim):
     nl = _nl(pos)
     n0 = lattice_sums(2.1, dim).n0
     div = np.zeros(pos.shape[0])
-    ops.corrected_velocity_divergence(pos, vel, nl.indptr, nl.indices, RE, n0, div)
+    kind = np.zeros(pos.shape[0], dtype=np.int8)
+    ops.corrected_velocity_divergence(pos, vel, kind, nl.indptr, nl.indices, RE, n0, div)
     keep = _corrected(pos)
     assert keep.mean() > 0.85
     np.testing.assert_allclose(div[keep], np.trace(G), atol=1e-9)

@@ -401,30 +401,46 @@ def velocity_divergence(pos, vel, indptr, indices, re, n0, out):
         out[i] = coef * s
 
 
+@nb.njit(cache=True, inline="always")
+def _velocity_moments(pos, vel, kind, i, indptr, indices, re, with_dummies, with_walls, moment,
+                      grad):
+    """Sums over i's neighbours within re (fluid always; walls and dummies as asked):
+    moment = sum_j w r_ij (x) r_ij / r^2 and grad[a, b] = sum_j (u_j - u_i)_a (r_ij)_b w / r^2,
+    written into the zeroed (d, d) arrays; returns the number of neighbours summed. Then
+    grad moment^-1 is the velocity gradient, exact for a linear field."""
+    d = pos.shape[1]
+    count = 0
+    for m in range(indptr[i], indptr[i + 1]):
+        j = indices[m]
+        if (kind[j] == DUMMY and not with_dummies) or (kind[j] == WALL and not with_walls):
+            continue
+        r2 = squared_distance(pos, i, j)
+        w = weight(np.sqrt(r2), re)
+        if w == 0.0:
+            continue
+        count += 1
+        for a in range(d):
+            ra = pos[j, a] - pos[i, a]
+            for b in range(d):
+                rb = pos[j, b] - pos[i, b]
+                moment[a, b] += w * ra * rb / r2
+                grad[a, b] += (vel[j, a] - vel[i, a]) * rb * w / r2
+    return count
+
+
 @kernel
-def corrected_velocity_divergence(pos, vel, indptr, indices, re, n0, out):
-    """<div u>_i = tr(C_i B_i) with B_i = 1/n0 sum_j (u_j - u_i) (x) r_ij w_ij / r_ij^2 and the
+def corrected_velocity_divergence(pos, vel, kind, indptr, indices, re, n0, out):
+    """<div u>_i = tr(B_i C_i) with B_i = 1/n0 sum_j (u_j - u_i) (x) r_ij w_ij / r_ij^2 and the
     corrective matrix C_i = [1/n0 sum_j w_ij r_ij (x) r_ij / r_ij^2]^-1 (the GC matrix of
     Khayyer & Gotoh 2011 applied to the divergence): exact for any linear velocity field, also
     where the kernel is cut or the particles are not on a square lattice. On a full lattice
-    C = d I and this is :func:`velocity_divergence`. The neighbours are those of
-    :func:`velocity_divergence`; a near-singular moment matrix falls back to d I."""
+    C = d I and this is :func:`velocity_divergence`, whose neighbours (every kind) it sums
+    over; a moment matrix with det below a tenth of the full lattice's falls back to d I."""
     n, d = pos.shape
     for i in nb.prange(n):
         moment = np.zeros((d, d))
-        grad = np.zeros((d, d))  # grad[a, b] = 1/n0 sum (u_j - u_i)_a r_b w / r^2
-        for m in range(indptr[i], indptr[i + 1]):
-            j = indices[m]
-            r2 = squared_distance(pos, i, j)
-            w = weight(np.sqrt(r2), re)
-            if w == 0.0:
-                continue
-            for a in range(d):
-                ra = pos[j, a] - pos[i, a]
-                for b in range(d):
-                    rb = pos[j, b] - pos[i, b]
-                    moment[a, b] += w * ra * rb / r2
-                    grad[a, b] += (vel[j, a] - vel[i, a]) * rb * w / r2
+        grad = np.zeros((d, d))
+        _velocity_moments(pos, vel, kind, i, indptr, indices, re, True, True, moment, grad)
         for a in range(d):
             for b in range(d):
                 moment[a, b] /= n0
@@ -432,7 +448,6 @@ def corrected_velocity_divergence(pos, vel, indptr, indices, re, n0, out):
         s = 0.0
         corr = np.empty((d, d))
         if abs(small_inverse(moment, corr)) > 0.1 / d ** d:
-            # div u = sum_a (B C)_aa with B = grad (velocity gradient = B C for symmetric C)
             for a in range(d):
                 for b in range(d):
                     s += grad[a, b] * corr[b, a]
@@ -477,10 +492,11 @@ def extrapolated_wall_pressure(pos, pressure, kind, indptr, indices, re, head, f
 
 @kernel
 def fluid_velocity_gradient(pos, vel, kind, indptr, indices, re, walls, out):
-    """(grad u)_i = B_i C_i over fluid neighbours only: B = sum_j (u_j - u_i) (x) r_ij w / r^2
-    and C = [sum_j w r_ij (x) r_ij / r^2]^-1 (the corrective matrix), so that any linear
-    velocity field is reproduced, also where the kernel is cut; zero for non-fluid particles
-    and where the moment matrix is near singular."""
+    """(grad u)_i = B_i C_i over fluid neighbours (and walls with ``walls``): B = sum_j
+    (u_j - u_i) (x) r_ij w / r^2 and C = [sum_j w r_ij (x) r_ij / r^2]^-1 (the corrective
+    matrix), so that any linear velocity field is reproduced, also where the kernel is cut;
+    zero for non-fluid particles, with d or fewer neighbours, and where the moment matrix is
+    ill-conditioned (det below 1e-3 of (trace/d)^d)."""
     n, d = pos.shape
     for i in nb.prange(n):
         for a in range(d):
@@ -490,25 +506,10 @@ def fluid_velocity_gradient(pos, vel, kind, indptr, indices, re, walls, out):
             continue
         moment = np.zeros((d, d))
         grad = np.zeros((d, d))
-        count = 0
-        for m in range(indptr[i], indptr[i + 1]):
-            j = indices[m]
-            if kind[j] == DUMMY or (kind[j] == WALL and not walls):
-                continue
-            r2 = squared_distance(pos, i, j)
-            w = weight(np.sqrt(r2), re)
-            if w == 0.0:
-                continue
-            count += 1
-            for a in range(d):
-                ra = pos[j, a] - pos[i, a]
-                for b in range(d):
-                    rb = pos[j, b] - pos[i, b]
-                    moment[a, b] += w * ra * rb / r2
-                    grad[a, b] += (vel[j, a] - vel[i, a]) * rb * w / r2
+        count = _velocity_moments(pos, vel, kind, i, indptr, indices, re, False, walls, moment,
+                                  grad)
         if count <= d:
             continue
-        # scale-free test: det of the moment matrix against the cube of its trace
         tr = 0.0
         for a in range(d):
             tr += moment[a, a]

@@ -238,7 +238,7 @@ class Stepper:
             pos=pos, vel=vel, indptr=nl.indptr, indices=nl.indices,
             re_number_density=d.re_number_density, re_laplacian=d.re_laplacian,
             n0_laplacian=d.n0_laplacian, rate_start=self.rate_start, kk_alpha=scheme.kk_alpha,
-            kk_beta=scheme.kk_beta, divergence=scheme.divergence))
+            kk_beta=scheme.kk_beta, divergence=scheme.divergence, kind=kind))
         system = assemble_ppe(pos, kind, surface, nl.indptr, nl.indices, d.re_laplacian,
                               d.n0_laplacian, d.lam, rho, scheme.compressibility, dt, self.rows,
                               self._ppe_buffers, laplacian=scheme.laplacian, spacing=d.spacing)

@@ -49,14 +49,18 @@ class SourceContext:
     kk_alpha: float = 1.0
     kk_beta: float = 1.0
     divergence: str = "standard"  # "corrected": the divergence with the corrective matrix
+    kind: np.ndarray | None = None  # particle kinds (the corrected divergence reads them)
 
 
 def _divergence(ctx: SourceContext) -> np.ndarray:
     """<div u*> at the Laplacian radius (as in the Koshizuka-lab code), standard or corrected."""
     div = np.empty_like(ctx.number_density)
-    fn = (ops.corrected_velocity_divergence if ctx.divergence == "corrected"
-          else ops.velocity_divergence)
-    fn(ctx.pos, ctx.vel, ctx.indptr, ctx.indices, ctx.re_laplacian, ctx.n0_laplacian, div)
+    if ctx.divergence == "corrected":
+        ops.corrected_velocity_divergence(ctx.pos, ctx.vel, ctx.kind, ctx.indptr, ctx.indices,
+                                          ctx.re_laplacian, ctx.n0_laplacian, div)
+    else:
+        ops.velocity_divergence(ctx.pos, ctx.vel, ctx.indptr, ctx.indices, ctx.re_laplacian,
+                                ctx.n0_laplacian, div)
     return div
 
 
