@@ -433,7 +433,8 @@ TARGETS: dict[str, Target] = {t.name: t for t in [
            files=("docs/figures/validation/coarse/",)),
     Target("analytic", "python -m mpsflow.studies.analytic --level coarse fine --out OUT "
            "--doc docs/analytic.md", ("docs/analytic.md",), _analytic,
-           "about 10 min (1 thread; the fine standing waves take 2 min each)"),
+           "about 20 min (1 thread; the fine standing waves take 2-3 min each, the tank at "
+           "rest 7 min)"),
     Target("paper-fit", "mpsflow fit --out OUT --workers 2", ("docs/paper-fit.md",),
            _paper_fit, "1,749 s of evaluations, about 15 min on 2 workers; a rerun resumes "
            "from OUT/paper-fit/evaluations (22 s when all are cached)",
