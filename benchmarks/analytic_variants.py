@@ -45,6 +45,8 @@ def main() -> None:
     parser.add_argument("--factor", type=float, default=1.0,
                         help="tank: l0 and dt divided by this")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--columns", action="store_true", help="tank: also the mean vertical "
+                        "velocity and n/n0 of each initial column (rows 3-17) at the end")
     args = parser.parse_args()
     changes = _scheme_changes(args.set)
     label = f"{args.preset} {' '.join(args.set) or '(as the preset)'}"
@@ -63,6 +65,30 @@ def main() -> None:
                            if k.startswith("speed_at_"))
         print(f"{label}: mean speed {speeds}; snapshot L2 {100 * r.get('l2_snapshots', 0):.2f} "
               f"% ({r['status']})")
+        if args.columns:
+            _columns(case)
+
+
+def _columns(case) -> None:
+    """Rerun the tank and print, per initial column, the mean vertical velocity [mm/s] and
+    n*/n0 of its rows 3-17 at the end (the shape of a slow mode)."""
+    import numpy as np
+
+    from mpsflow.simulation import Simulation
+
+    sim = Simulation(case)
+    p, l0 = sim.particles, case.particles.spacing
+    fluid = p.kind == 0
+    start = p.position[fluid].copy()
+    sim.run()
+    column = np.round(start[:, 0] / l0).astype(int)
+    row = np.round(start[:, -1] / l0).astype(int)
+    mid = (row > 2) & (row < 18)
+    vy = p.velocity[fluid][:, -1]
+    n = p.number_density[fluid] / sim.stepper.derived.n0_number_density
+    for k in np.unique(column):
+        sel = (column == k) & mid
+        print(f"column {k:3d}: v {1000 * vy[sel].mean():+6.1f} mm/s, n/n0 {n[sel].mean():.4f}")
 
 
 if __name__ == "__main__":
