@@ -6,8 +6,10 @@
 4. free-surface flags                        (eq. 10, or another detector)
 5. PPE source and matrix on inner particles  (eq. 9), solve
 6. optional clamping of negative pressure (the raw solution is kept)
-7. pressure gradient                         (eq. 6, or the P-hat form)
+7. pressure gradient                         (eq. 6, or the P-hat form; walls at the solved
+                                                or the fluid's extrapolated pressure)
 8. u = u* - dt/rho grad P,  r = r* - dt^2/rho grad P
+9. optional velocity filter and particle shifting (scheme.velocity_filter, scheme.shifting)
 """
 
 from __future__ import annotations
