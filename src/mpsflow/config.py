@@ -392,6 +392,8 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # source and the corrected (GC) gradient, walls at the fluid's hydrostatically extended
     # pressure in the gradient (Adami et al. 2012), Fickian shifting (Lind et al. 2012,
     # Skillen et al. 2013: A = 2) and the linear-preserving velocity filter with the walls.
+    # gamma = 0.02, not the 0.01 of the Koshizuka-lab input: with 0.01 the elliptical drop's
+    # inner density ends 3.7 % above n0, with 0.02 within 1 % (+0.7 %; docs/analytic.md).
     "consistent": {
         "scheme": {**_BASE_SCHEME, **_STABILISED, "source_term": "truncation-aware",
                    "relaxation": 0.02, "compressibility": 0.45e-9,

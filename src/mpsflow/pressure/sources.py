@@ -91,7 +91,10 @@ def kondo_koshizuka_source(ctx: SourceContext) -> np.ndarray:
 def khayyer_gotoh_source(ctx: SourceContext) -> np.ndarray:
     """HS + ECS. HS: b = rho/(n0 dt) (Dn/Dt)* with the analytic rate at r*, u*.
     ECS (added with the same sign convention): |(n^k - n0)/n0| rho/(n0 dt) (Dn/Dt)^k
-    + |dt (Dn/Dt)^k / n0| rho/dt^2 (n^k - n0)/n0 (structure from mps-notes 3.6, unverified)."""
+    + |dt (Dn/Dt)^k / n0| rho/dt^2 (n^k - n0)/n0, i.e. rho/(n0 dt) [|e| (Dn/Dt)^k +
+    |(Dn/Dt)^k| e] with e = (n^k - n0)/n0: the structure of mps-notes 3.6 and of OpenMps's
+    ComputeErrorCorrection (which cites Khayyer & Gotoh 2011); the paper's print is not
+    checked here."""
     rate = np.empty_like(ctx.number_density)
     ops.number_density_rate(ctx.pos, ctx.vel, ctx.indptr, ctx.indices, ctx.re_number_density,
                             rate)
