@@ -65,19 +65,28 @@ EXIT_INTERRUPTED = 130
 EXIT_VALIDATION_FAILED = 1
 
 
+def _speaks() -> bool:
+    """Over MPI only rank 0 prints: the others would repeat every line."""
+    from .parallel import launched_size, rank
+
+    return launched_size() < 2 or rank() == 0
+
+
 def _fail(message: str, code: int) -> None:
-    typer.echo(f"mpsflow: error: {message}", err=True)
+    if _speaks():
+        typer.echo(f"mpsflow: error: {message}", err=True)
     raise typer.Exit(code)
 
 
 def _stopped(message: str) -> None:
     """A stop asked for by the user (SIGINT, SIGTERM) is not an error: say where things are."""
-    typer.echo(f"mpsflow: {message}", err=True)
+    if _speaks():
+        typer.echo(f"mpsflow: {message}", err=True)
     raise typer.Exit(EXIT_INTERRUPTED)
 
 
 def _warn(notes: list[str]) -> None:
-    for note in notes:
+    for note in notes if _speaks() else ():
         typer.echo(f"mpsflow: warning: {note}", err=True)
 
 
@@ -149,6 +158,7 @@ def run(
             target = resume
             sim = Simulation(cfg, output_dir=target, progress=not quiet, resume=True)
             if sim.finished:
+                sim.run()  # changes nothing; over MPI it releases the other ranks
                 typer.echo(f"{target}: the run is finished (step {sim.step_index}, t = "
                            f"{sim.time:.6g} s); nothing to do, nothing changed. To continue "
                            "it, raise the end time: --set time.end_time=T")
@@ -180,6 +190,8 @@ def run(
         where = f" ({err.filename})" if getattr(err, "filename", None) else ""
         _fail(f"cannot write output in {target}: {reason}{where}; the last checkpoint is "
               f"intact: free space, then mpsflow run --resume {target}", EXIT_SIMULATION_FAILED)
+    if not summary:  # an MPI rank other than 0: rank 0 reports
+        return
     if not quiet:
         resumed = (f", resumed from step {summary['resumed_from_step']}"
                    if summary.get("resumed_from_step") is not None else "")
@@ -187,7 +199,8 @@ def run(
             f"{summary['steps']} steps, {summary['n_fluid']} fluid / {summary['n_wall']} wall / "
             f"{summary['n_dummy']} dummy particles, {summary['wall_time_s']:.2f} s{resumed} "
             f"({summary['particle_steps_per_s']:.3g} particle-steps/s, {summary['threads']} "
-            f"thread(s): {summary['threads_reason']}); "
+            f"thread(s): {summary['threads_reason']}"
+            f"{', %d MPI ranks' % summary['mpi_ranks'] if summary['mpi_ranks'] > 1 else ''}); "
             f"raw P < 0 share: mean {100 * summary['neg_frac_mean']:.1f} %, "
             f"final {100 * summary['neg_frac_final']:.1f} %")
         if summary["fluid_outside_domain_max"]:
@@ -726,7 +739,8 @@ def main() -> None:
     try:
         app()
     except MPSFlowError as err:  # every expected error is handled in the commands already
-        typer.echo(f"mpsflow: error: {err}", err=True)
+        if _speaks():
+            typer.echo(f"mpsflow: error: {err}", err=True)
         sys.exit(EXIT_SIMULATION_FAILED if isinstance(err, SimulationError) else EXIT_BAD_INPUT)
     except KeyboardInterrupt:
         typer.echo("mpsflow: stopped (SIGINT)", err=True)

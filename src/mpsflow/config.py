@@ -273,6 +273,9 @@ class SolverSettings(_Section):
     reuse_steps: Annotated[int, Field(ge=1)] = Field(
         100, description="cg-amg: most steps one multigrid hierarchy is reused (1: rebuilt "
         "every step); it is rebuilt earlier once the iteration count has drifted")
+    mpi_method: Literal["cg-block-amg", "petsc-gamg", "petsc-hypre"] = Field(
+        "cg-block-amg", description="the PPE solver on several MPI ranks: CG with block-Jacobi "
+        "AMG (built in), or PETSc's CG with GAMG or hypre BoomerAMG (needs petsc4py)")
 
 
 class OutputSettings(_Section):

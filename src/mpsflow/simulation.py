@@ -132,6 +132,30 @@ def choose_threads(n_particles: int) -> tuple[int, str]:
     return most, f"{most} free cores"
 
 
+def choose_rank_threads(n_particles: int) -> tuple[int, str]:
+    """Numba threads for one of several MPI ranks: MPSFLOW_THREADS if set, else the cores
+    shared out between the ranks on this node (the launcher's local rank count), at least
+    1; 1 below PARALLEL_MIN_PARTICLES particles per rank."""
+    import numba
+
+    if os.environ.get("MPSFLOW_THREADS"):
+        return choose_threads(n_particles)
+    if n_particles < PARALLEL_MIN_PARTICLES:
+        return 1, f"fewer than {PARALLEL_MIN_PARTICLES} particles per MPI rank"
+    local = 1
+    for name in ("OMPI_COMM_WORLD_LOCAL_SIZE", "MPI_LOCALNRANKS", "SLURM_NTASKS_PER_NODE"):
+        value = os.environ.get(name, "")
+        if value.isdigit():
+            local = int(value)
+            break
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    threads = max(1, min(numba.config.NUMBA_NUM_THREADS, cores // max(local, 1)))
+    return threads, f"{cores} cores shared by {local} MPI ranks on this node"
+
+
 class Simulation:
     """Runs one case; ``output_dir=None`` runs in memory without writing anything.
 
@@ -145,11 +169,45 @@ class Simulation:
                  progress: bool = False, force: bool = False, keep_history: bool | None = None,
                  resume: bool = False, bodies: dict[str, ParticleArrays] | None = None,
                  motions: dict[str, object] | None = None):
+        from .parallel import world
+
+        self.comm = world()
+        if self.comm is None:
+            self._setup(case, output_dir, progress, force, keep_history, resume, bodies,
+                        motions)
+            return
+        # Over MPI every rank builds the case; rank 0 alone writes, reads checkpoints and
+        # shows progress. A set-up error on any rank stops every rank (none is left waiting).
+        if self.comm.Get_rank() != 0:
+            output_dir, resume, progress, keep_history = None, False, False, False
+        error = None
+        try:
+            self._setup(case, output_dir, progress, force, keep_history, resume, bodies,
+                        motions)
+        except Exception as err:  # re-raised below, on this rank, once all ranks know
+            error = err
+        messages = self.comm.allgather(None if error is None else str(error))
+        if error is not None:
+            raise error
+        failed = next(((r, m) for r, m in enumerate(messages) if m is not None), None)
+        if failed is not None:
+            raise CaseError(f"MPI rank {failed[0]}: {failed[1]}")
+
+    def _setup(self, case, output_dir, progress, force, keep_history, resume, bodies,
+               motions) -> None:
         self.case = case
         self.geometry = build_geometry(case, bodies)
         self.particles: Particles = self.geometry.particles
-        self.stepper = Stepper(case, self.particles, self._moving_bodies(motions or {}))
-        self.threads, self.threads_reason = choose_threads(self.particles.n)
+        moving = self._moving_bodies(motions or {})
+        if self.comm is None:
+            self.stepper = Stepper(case, self.particles, moving)
+            self.threads, self.threads_reason = choose_threads(self.particles.n)
+        else:
+            from .parallel.stepper import DistributedStepper
+
+            self.stepper = DistributedStepper(case, self.particles, moving, self.comm)
+            self.threads, self.threads_reason = choose_rank_threads(
+                self.particles.n // self.comm.Get_size())
         self.resume_data = None
         if resume:
             if output_dir is None:
@@ -297,7 +355,24 @@ class Simulation:
     # -------------------------------------------------------------- the loop
     def run(self) -> dict:
         """Run to the case's end time and return the summary. A resumed run that is already
-        finished changes nothing and returns the summary it wrote (see :attr:`finished`)."""
+        finished changes nothing and returns the summary it wrote (see :attr:`finished`).
+        Over MPI, rank 0 runs the loop and returns the summary; the other ranks take the
+        steps it asks for and return an empty dict."""
+        if self.comm is None:
+            return self._run()
+        if self.comm.Get_rank() != 0:
+            import numba
+
+            numba.set_num_threads(self.threads)
+            with threadpool_limits(limits=1, user_api="blas"):
+                self.stepper.serve()
+            return {}
+        try:
+            return self._run()
+        finally:
+            self.stepper.finish()
+
+    def _run(self) -> dict:
         import json
 
         case = self.case
@@ -460,6 +535,7 @@ class Simulation:
                                      if self.stepper.pressure_solver.multigrid else 0),
             "threads": self.threads,
             "threads_reason": self.threads_reason,
+            "mpi_ranks": 1 if self.comm is None else self.comm.Get_size(),
             "timings_s": {k: round(v, 4) for k, v in self.stepper.timings.items()},
         }
 

@@ -70,12 +70,15 @@ class MovingBody:
         self._pos = np.empty_like(self.reference)
         self._vel = np.empty_like(self.reference)
 
-    def acceleration(self, t: float, h: float) -> np.ndarray:
+    def acceleration(self, t: float, h: float, reference: np.ndarray | None = None) -> np.ndarray:
         """The body's particles' acceleration at t, by the central difference of the
-        motion's velocity over t -+ h (the laws give velocities, not accelerations)."""
-        ahead, behind = np.empty_like(self.reference), np.empty_like(self.reference)
-        self.motion.apply(self.reference, t + h, self._pos, ahead)
-        self.motion.apply(self.reference, max(t - h, 0.0), self._pos, behind)
+        motion's velocity over t -+ h (the laws give velocities, not accelerations); of the
+        particles at rest at ``reference`` if given (a subset of the body, over MPI)."""
+        reference = self.reference if reference is None else reference
+        scratch = self._pos if reference is self.reference else np.empty_like(reference)
+        ahead, behind = np.empty_like(reference), np.empty_like(reference)
+        self.motion.apply(reference, t + h, scratch, ahead)
+        self.motion.apply(reference, max(t - h, 0.0), scratch, behind)
         return (ahead - behind) / (t + h - max(t - h, 0.0))
 
     def move(self, pos: np.ndarray, vel: np.ndarray, t: float) -> None:

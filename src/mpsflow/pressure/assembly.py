@@ -205,11 +205,14 @@ class AssemblyBuffers:
 
 def assemble_ppe(pos, kind, surface, indptr, indices, re_lap, n0_lap, lam, density,
                  compressibility, dt, rows=None, buffers: AssemblyBuffers | None = None,
-                 laplacian: str = "standard", spacing: float | None = None) -> PPESystem:
+                 laplacian: str = "standard", spacing: float | None = None,
+                 reached: np.ndarray | None = None) -> PPESystem:
     """Assemble the PPE; ``rows`` is :func:`solved_rows` (computed here if not given), and
     ``buffers`` the arrays to assemble into (fresh ones if not given). ``laplacian`` is
     "standard" (eq. 7) or "higher-order" (HL, which needs the lattice ``spacing`` l0 for the
-    diagonal given to Dirichlet rows).
+    diagonal given to Dirichlet rows). ``reached`` marks the particles with a path to a Dirichlet
+    particle (found here if not given; over several ranks the path may cross a cut, and
+    :mod:`mpsflow.parallel` finds it).
     The neighbour lists must be sorted by index (as :mod:`mpsflow.neighbors` builds them)."""
     d = pos.shape[1]
     higher_order = laplacian == "higher-order"
@@ -218,7 +221,8 @@ def assemble_ppe(pos, kind, surface, indptr, indices, re_lap, n0_lap, lam, densi
     coef = (5.0 - d) / n0_lap if higher_order else 2.0 * d / (lam * n0_lap)
     diag_extra = density * compressibility / (dt * dt)
     row_of, particle = solved_rows(kind) if rows is None else rows
-    reached = _connected_to_surface(pos, kind, surface, indptr, indices, re_lap)
+    if reached is None:
+        reached = _connected_to_surface(pos, kind, surface, indptr, indices, re_lap)
     counts = _row_counts(pos, surface, row_of, particle, indptr, indices, re_lap)
     nrow = particle.shape[0]
     nnz = int(counts.sum(dtype=np.int64))

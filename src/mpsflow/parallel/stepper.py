@@ -1,0 +1,443 @@
+"""One MPS time step over several MPI ranks: the step of :mod:`mpsflow.step`, in the same order
+and with the same kernels, on each rank's owned particles plus its ghosts.
+
+Every kernel of the step gathers from neighbours (particle i writes only its own value), so a
+rank's owned particles get exactly the sums they would get on one process as long as the
+ghosts' inputs are current. The ghosts are therefore refreshed from their owners after every
+stage that changes a field a later stage reads from neighbours: positions and velocities after
+the explicit move, the collision model and the correction; n* and the neighbour count; the
+surface flags; the pressure; the walls' extrapolated pressure; the velocity gradient of the
+filter and the shifting. Two global properties are found collectively: the PPE (distributed,
+:mod:`mpsflow.parallel.linalg`) and which inner particles have a path to a Dirichlet particle
+(a flood fill repeated across the cuts until no rank's flags change).
+
+At the start of every step the slabs are re-cut from the particles (equal counts), the
+particles migrate to their new owners, are sorted by id and receive fresh ghosts within
+``largest radius + HALO_MARGIN l0``: the local state is then a function of the particles alone,
+so a run resumed from a checkpoint repeats the same steps bit for bit on the same rank count.
+Neighbour lists are rebuilt on the local particles at each stage (no Verlet reuse: the local
+set changes every step).
+
+Rank 0 keeps the whole particle set (gathered after every step), so the outputs, diagnostics,
+probes and checkpoints of :class:`~mpsflow.simulation.Simulation` are those of a one-process
+run; a checkpoint resumes on any rank count.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import time as _time
+import traceback
+
+import numpy as np
+
+from .. import operators as ops
+from ..errors import SimulationError
+from ..neighbors import VerletNeighbors, build_neighbor_list
+from ..particles import FLUID, WALL
+from ..pressure import SOURCE_TERMS, SURFACE_DETECTORS, SourceContext, SurfaceContext
+from ..pressure import assemble_ppe
+from ..pressure.assembly import _connected_to_surface, solved_rows
+from ..pressure.gradients import GRADIENTS
+from ..pressure.sources import NEEDS_START_DENSITY, NEEDS_START_RATE
+from ..step import NEIGHBOUR_SKIN, StepStats
+from . import linalg
+from .halo import CARRIED, Halo, balanced_cuts, migrate
+
+# Ghosts reach this many spacings beyond the largest radius: a particle may move up to half
+# of it within one step before an owned particle could miss a neighbour (checked every step).
+HALO_MARGIN = 1.0
+
+# The fields rank 0 gathers after every step (the others do not change).
+GATHERED = ("position", "velocity", "pressure", "pressure_raw", "number_density", "surface")
+
+
+class _NoReusedHierarchy:
+    multigrid = None
+
+
+class DistributedStepper:
+    """The time step over ``comm``'s ranks, with the interface of :class:`mpsflow.step.Stepper`
+    that :class:`~mpsflow.simulation.Simulation` uses. Rank 0 drives: its :meth:`step` tells
+    the other ranks, which wait in :meth:`serve`, to take the step with it."""
+
+    def __init__(self, case, particles, moving, comm):
+        self.case = case
+        self.comm = comm
+        self.rank, self.size = comm.Get_rank(), comm.Get_size()
+        self.moving = list(moving or [])
+        self.gravity = np.ascontiguousarray(case.physics.gravity_vector(case.dim))
+        self.derived = case.derived()
+        self.particles = particles  # the whole set; current on rank 0 only
+        d = self.derived
+        self.halo_width = d.largest_radius + HALO_MARGIN * d.spacing
+        # A one-process Verlet list over the whole set, on rank 0: the probes use it.
+        self.neighbors = VerletNeighbors(cutoff=d.largest_radius,
+                                         skin=NEIGHBOUR_SKIN * d.spacing)
+        self.local_builds = 0  # neighbour lists built by the distributed steps
+        self.surface_detector = SURFACE_DETECTORS[case.scheme.surface_detection]
+        self.source_term = SOURCE_TERMS[case.scheme.source_term]
+        self.gradient = GRADIENTS[case.scheme.gradient]
+        self.needs_start_rate = case.scheme.source_term in NEEDS_START_RATE
+        self.needs_start_density = case.scheme.source_term in NEEDS_START_DENSITY
+        n = particles.n
+        self._slot = np.empty(n, dtype=np.int64)  # where each id sits in the whole set
+        self._slot[particles.ids] = np.arange(n)
+        self.n_start = np.zeros(n if self.needs_start_density else 0)
+        self.n_previous: np.ndarray | None = None
+        self.pressure_solver = _NoReusedHierarchy()
+        self.method = case.solver.mpi_method
+        self.step_index = 0
+        self.time = 0.0
+        self.timings = {"neighbors": 0.0, "explicit": 0.0, "walls": 0.0, "ppe_assembly": 0.0,
+                        "ppe_solve": 0.0, "gradient": 0.0, "halo": 0.0}
+        self._owned: dict | None = None  # this rank's particles, after the first step
+        # Per step, for the benchmark: ghosts held and bytes sent in halo refreshes.
+        self.last_ghosts = 0
+        self.last_halo_bytes = 0
+        self.last_messages = 0
+
+    # ------------------------------------------------------------- the one-process interface
+    def preconditioner_source(self):
+        return None  # no hierarchy is reused across steps here
+
+    def restore_preconditioner(self, position, surface, counters) -> None:
+        pass
+
+    def step(self) -> StepStats:
+        """Rank 0: take one step on every rank."""
+        self.comm.bcast("step", root=0)
+        try:
+            return self._step()
+        except SimulationError:
+            raise  # raised on every rank alike (collective checks)
+        except BaseException:
+            # Anything else may have left the other ranks inside a collective: stop them all.
+            traceback.print_exc()
+            sys.stderr.flush()
+            self.comm.Abort(1)
+            raise
+
+    def finish(self) -> None:
+        """Rank 0: release the other ranks from :meth:`serve` (the run is over)."""
+        if self.rank == 0:
+            self.comm.bcast("stop", root=0)
+
+    def serve(self) -> None:
+        """Ranks > 0: take steps until rank 0 says stop. SIGINT is left to rank 0, which
+        finishes the step, checkpoints and then says stop."""
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            while self.comm.bcast(None, root=0) == "step":
+                try:
+                    self._step()
+                except SimulationError:
+                    continue  # rank 0 has raised the same; it says stop next
+                except BaseException:
+                    traceback.print_exc()
+                    sys.stderr.flush()
+                    self.comm.Abort(1)
+        finally:
+            signal.signal(signal.SIGINT, previous)
+
+    # ------------------------------------------------------------- distribution
+    def _scatter(self) -> dict:
+        """The first step: rank 0 hands out the particle set (after any resume) in equal
+        contiguous chunks; the first migration puts them in their slabs."""
+        comm = self.comm
+        chunks = None
+        if self.rank == 0:
+            p = self.particles
+            n, dim = p.position.shape
+            fields = {name: getattr(p, name) for name in
+                      ("position", "velocity", "kind", "ids", "pressure", "pressure_raw",
+                       "number_density", "surface", "body")}
+            moving = np.full(n, -1, dtype=np.int16)
+            reference = np.zeros((n, dim))
+            for b, body in enumerate(self.moving):
+                moving[body.indices] = b
+                reference[body.indices] = body.reference
+            fields["moving"] = moving
+            fields["reference"] = reference
+            fields["n_previous"] = (self.n_start.copy() if self.needs_start_density
+                                    else np.zeros(n))
+            bounds = np.linspace(0, n, self.size + 1).astype(np.int64)
+            chunks = [{k: np.ascontiguousarray(v[bounds[r]:bounds[r + 1]])
+                       for k, v in fields.items()} for r in range(self.size)]
+        self._has_previous = comm.bcast(self.n_previous is not None if self.rank == 0
+                                        else None, root=0)
+        self.step_index, self.time = comm.bcast((self.step_index, self.time) if self.rank == 0
+                                                else None, root=0)
+        return comm.scatter(chunks, root=0)
+
+    def _collective(self, fn):
+        """Run ``fn`` here; if it raised SimulationError on any rank, raise it on all."""
+        message = None
+        try:
+            result = fn()
+        except SimulationError as err:
+            message, result = str(err), None
+        messages = self.comm.allgather(message)
+        first = next((m for m in messages if m is not None), None)
+        if first is not None:
+            raise SimulationError(first)
+        return result
+
+    def _neighbours(self, pos):
+        # With the one-process list's skin: the gradient, filter and shifting use the list
+        # of n* after the correction has moved the particles.
+        d = self.derived
+        radius = d.largest_radius + NEIGHBOUR_SKIN * d.spacing
+        return self._collective(lambda: build_neighbor_list(pos, radius))
+
+    def _check_finite(self, pos, vel, ids, n_own, where: str) -> None:
+        from mpi4py import MPI
+
+        bad = ~(np.isfinite(pos[:n_own]).all(axis=1) & np.isfinite(vel[:n_own]).all(axis=1))
+        if not self.comm.allreduce(int(np.count_nonzero(bad)), op=MPI.SUM):
+            return
+        found = np.sort(np.concatenate(self.comm.allgather(ids[:n_own][bad])))
+        shown = ", ".join(str(i) for i in found[:10]) + (" ..." if found.size > 10 else "")
+        raise SimulationError(
+            f"step {self.step_index + 1} (t = {(self.step_index + 1) * self.case.time.dt:.6g} "
+            f"s): non-finite position or velocity {where} for {found.size} particle(s): "
+            f"{shown}")
+
+    def _reached(self, halo, pos, kind, surface, nl, re) -> np.ndarray:
+        """Particles with a path to a Dirichlet particle, the path free to cross cuts."""
+        from mpi4py import MPI
+
+        n_own = halo.n_own
+        known = np.zeros(halo.n_local, dtype=np.bool_)
+        while True:
+            seeds = ((surface == 1) | known).astype(np.int8)
+            reached = _connected_to_surface(pos, kind, seeds, nl.indptr, nl.indices, re)
+            changed = int(np.count_nonzero(reached[:n_own] != known[:n_own]))
+            known = reached.astype(np.bool_)
+            halo.refresh(known)
+            if not self.comm.allreduce(changed, op=MPI.SUM):
+                return known
+
+    # ------------------------------------------------------------- the step
+    def _step(self) -> StepStats:
+        from mpi4py import MPI
+
+        comm, case, d = self.comm, self.case, self.derived
+        dt, rho, scheme = case.time.dt, case.physics.density, case.scheme
+        clock = _time.perf_counter
+        stats = StepStats(step=self.step_index + 1)
+        tm = self.timings
+        t0 = clock()
+        owned = self._scatter() if self._owned is None else self._owned
+        cuts = balanced_cuts(comm, owned["position"][:, 0], d.spacing)
+        owned = migrate(comm, owned, cuts)
+        halo = Halo(comm, owned["position"], cuts, self.halo_width)
+        local = halo.gather_ghosts(owned)
+        refreshed = [0]
+
+        def refresh(*arrays):
+            refreshed[0] += halo.ghost_bytes(arrays)
+            halo.refresh(*arrays)
+
+        n_own, n = halo.n_own, halo.n_local
+        pos, vel, kind = local["position"], local["velocity"], local["kind"]
+        start = pos[:n_own].copy()
+        dim = pos.shape[1]
+        t1 = clock()
+        tm["halo"] += t1 - t0
+
+        # 1. explicit forces at r^k and the explicit move.
+        nl = self._neighbours(pos)
+        t2 = clock()
+        tm["neighbors"] += t2 - t1
+        n_start = np.zeros(n if self.needs_start_density else 0)
+        n_previous = None
+        if self.needs_start_density:
+            ops.number_density(pos, nl.indptr, nl.indices, d.re_number_density, n_start)
+            n_previous = local["n_previous"] if self._has_previous else n_start.copy()
+        rate_start = np.zeros(n if self.needs_start_rate else 0)
+        if self.needs_start_rate:
+            ops.number_density_rate(pos, vel, nl.indptr, nl.indices, d.re_number_density,
+                                    rate_start)
+        acc = np.zeros((n, dim))
+        ops.viscous_gravity_acceleration(pos, vel, kind, nl.indptr, nl.indices, d.re_laplacian,
+                                         d.n0_laplacian, d.lam, case.physics.kinematic_viscosity,
+                                         self.gravity, acc)
+        ops.explicit_move(pos, vel, acc, kind, dt)
+        refresh(pos, vel)
+        self._check_finite(pos, vel, local["ids"], n_own, "after the explicit step")
+        t_new = (self.step_index + 1) * dt
+        tw = clock()
+        bodies = []
+        for b, body in enumerate(self.moving):
+            index = np.flatnonzero(local["moving"] == b)
+            bodies.append(index)
+            if index.size:
+                moved, speed = np.empty((index.size, dim)), np.empty((index.size, dim))
+                body.motion.apply(local["reference"][index], t_new, moved, speed)
+                pos[index], vel[index] = moved, speed
+        t3 = clock()
+        tm["walls"] += t3 - tw
+        tm["explicit"] += tw - t2
+        # 2. collision model: each particle changes only its own velocity, so the ghosts are
+        # passed as walls (skipped, and not counted) and refreshed after.
+        if scheme.collision:
+            nl = self._neighbours(pos)
+            tc = clock()
+            tm["neighbors"] += tc - t3
+            owned_kind = kind.copy()
+            owned_kind[n_own:][owned_kind[n_own:] == FLUID] = WALL
+            hits = ops.collide(pos, vel, owned_kind, nl.indptr, nl.indices,
+                               scheme.collision_distance * d.spacing, scheme.restitution, dt)
+            stats.collisions = comm.allreduce(int(hits), op=MPI.SUM)
+            refresh(pos, vel)
+            t3 = clock()
+            tm["explicit"] += t3 - tc
+        # 3. number density n* at r*.
+        nl = self._neighbours(pos)
+        t4 = clock()
+        tm["neighbors"] += t4 - t3
+        count = np.zeros(n, dtype=np.int32)
+        ops.number_density_and_count(pos, nl.indptr, nl.indices, d.re_number_density,
+                                     local["number_density"], count)
+        refresh(local["number_density"], count)
+        # 4. free surface.
+        surface = self.surface_detector(SurfaceContext(
+            number_density=local["number_density"], kind=kind, n0=d.n0_number_density,
+            threshold=scheme.surface_threshold, neighbour_count=count,
+            full_count=d.neighbours_number_density,
+            neighbour_threshold=scheme.neighbour_threshold, pos=pos, indptr=nl.indptr,
+            indices=nl.indices, re=d.re_number_density, spacing=d.spacing,
+            centroid_threshold=scheme.centroid_threshold))
+        local["surface"][:] = surface
+        surface = local["surface"]
+        refresh(surface)
+        # 5. PPE, over all ranks.
+        source = self.source_term(SourceContext(
+            number_density=local["number_density"], n0=d.n0_number_density, dt=dt,
+            density=rho, relaxation=scheme.relaxation, n_start=n_start, n_previous=n_previous,
+            neighbour_count=count, full_count=d.neighbours_number_density,
+            pos=pos, vel=vel, indptr=nl.indptr, indices=nl.indices,
+            re_number_density=d.re_number_density, re_laplacian=d.re_laplacian,
+            n0_laplacian=d.n0_laplacian, rate_start=rate_start, kk_alpha=scheme.kk_alpha,
+            kk_beta=scheme.kk_beta, divergence=scheme.divergence, kind=kind))
+        reached = self._reached(halo, pos, kind, surface, nl, d.re_laplacian)
+        rows = solved_rows(kind)
+        system = assemble_ppe(pos, kind, surface, nl.indptr, nl.indices, d.re_laplacian,
+                              d.n0_laplacian, d.lam, rho, scheme.compressibility, dt, rows,
+                              laplacian=scheme.laplacian, spacing=d.spacing, reached=reached)
+        dsys = linalg.DistributedSystem(comm, halo, system)
+        row_particle = dsys.row_particle
+        rhs = source[row_particle]
+        rhs[surface[row_particle] != 0] = 0.0  # Dirichlet rows: P = 0
+        t5 = clock()
+        tm["ppe_assembly"] += t5 - t4
+        x, iterations, residual = linalg.solve(dsys, rhs, local["pressure_raw"][row_particle],
+                                               self.method, case.solver.rtol,
+                                               case.solver.max_iterations)
+        t6 = clock()
+        tm["ppe_solve"] += t6 - t5
+        raw = local["pressure_raw"]
+        raw[:] = 0.0
+        raw[row_particle] = x
+        raw[surface != 0] = 0.0
+        refresh(raw)
+        # 6. clamping acts on the pressure used, never on the stored raw solution.
+        pressure = local["pressure"]
+        if scheme.clamp_negative_pressure:
+            np.maximum(raw, 0.0, out=pressure)
+        else:
+            pressure[:] = raw
+        # 7. pressure gradient and 8. correction.
+        felt = pressure
+        if scheme.wall_pressure == "extrapolated":
+            head = np.empty((n, dim))
+            head[:] = rho * self.gravity
+            for body, index in zip(self.moving, bodies):
+                if index.size:
+                    head[index] = rho * (self.gravity - body.acceleration(
+                        t_new, 0.5 * dt, local["reference"][index]))
+            felt = np.zeros(n)
+            ops.extrapolated_wall_pressure(pos, pressure, kind, nl.indptr, nl.indices,
+                                           d.re_gradient, head,
+                                           0.0 if scheme.clamp_negative_pressure else -np.inf,
+                                           felt)
+            refresh(felt)
+        grad = acc  # free again
+        self.gradient(pos, felt, kind, nl, d.re_gradient, d.n0_gradient, np.zeros(n), grad)
+        ops.pressure_correction(pos, vel, grad, kind, dt, rho)
+        if scheme.velocity_filter > 0.0 or scheme.shifting > 0.0:
+            refresh(pos, vel)  # the correction moved them
+            velocity_gradient = np.zeros((n, dim, dim))
+        if scheme.velocity_filter > 0.0:
+            ops.fluid_velocity_gradient(pos, vel, kind, nl.indptr, nl.indices,
+                                        d.re_number_density, scheme.filter_walls,
+                                        velocity_gradient)
+            refresh(velocity_gradient)
+            filtered = acc
+            ops.filtered_velocity(pos, vel, kind, velocity_gradient, nl.indptr, nl.indices,
+                                  d.re_number_density, d.n0_number_density,
+                                  scheme.velocity_filter, scheme.filter_walls, filtered)
+            np.copyto(vel, filtered)
+            if scheme.shifting > 0.0:
+                refresh(vel)
+        if scheme.shifting > 0.0:
+            ops.fluid_velocity_gradient(pos, vel, kind, nl.indptr, nl.indices,
+                                        d.re_number_density, False, velocity_gradient)
+            refresh(velocity_gradient)
+            ops.shift_particles(pos, vel, kind, count, d.neighbours_number_density,
+                                velocity_gradient, nl.indptr, nl.indices, d.re_number_density,
+                                d.n0_number_density, scheme.shifting, dt, acc)
+        t7 = clock()
+        tm["gradient"] += t7 - t6
+        self._check_finite(pos, vel, local["ids"], n_own, "after the pressure correction")
+        moved = float(np.sqrt(((pos[:n_own] - start) ** 2).sum(axis=1).max())) if n_own else 0.0
+        moved = comm.allreduce(moved, op=MPI.MAX)
+        if moved > 0.5 * HALO_MARGIN * d.spacing:
+            raise SimulationError(
+                f"step {self.step_index + 1}: a particle moved {moved / d.spacing:.3g} l0 in one "
+                f"step, more than the ghost layers cover over several ranks "
+                f"({0.5 * HALO_MARGIN:g} l0); reduce time.dt")
+
+        # The particles this rank owns now, for the next step.
+        kept = {name: local[name][:n_own] for name in CARRIED if name != "n_previous"}
+        kept["n_previous"] = n_start[:n_own] if self.needs_start_density else np.zeros(n_own)
+        self._owned = {k: np.ascontiguousarray(v) for k, v in kept.items()}
+        self._has_previous = True
+        self.last_ghosts = halo.n_ghost
+        self.last_halo_bytes = refreshed[0]
+        self.last_messages = int(np.count_nonzero([i.size for i in halo.send_index]))
+        self.local_builds += 3 if scheme.collision else 2
+        self._gather()
+        self.step_index += 1
+        self.time = self.step_index * dt
+        tm["halo"] += clock() - t7
+        inner = surface[row_particle] == 0
+        totals = np.array([int(np.count_nonzero(inner)),
+                           int(np.count_nonzero(surface[:n_own])),
+                           int(np.count_nonzero(inner & ~reached[row_particle]))], dtype=np.int64)
+        comm.Allreduce(MPI.IN_PLACE, totals, op=MPI.SUM)
+        stats.time = self.time
+        stats.ppe_iterations = iterations
+        stats.ppe_residual = residual
+        stats.ppe_rows, stats.n_surface, stats.unconnected = (int(v) for v in totals)
+        return stats
+
+    def _gather(self) -> None:
+        """Rank 0's whole particle set (and n^k) takes every rank's owned particles."""
+        owned = self._owned
+        names = GATHERED + (("n_previous",) if self.needs_start_density else ())
+        parts = self.comm.gather({name: owned[name] for name in names + ("ids",)}, root=0)
+        if self.rank != 0:
+            return
+        p = self.particles
+        for part in parts:
+            ids = self._slot[part["ids"]]
+            for name in GATHERED:
+                getattr(p, name)[ids] = part[name]
+            if self.needs_start_density:
+                self.n_start[ids] = part["n_previous"]
+        if self.needs_start_density:
+            self.n_previous = self.n_start  # only its presence matters (see Stepper.step)
+

@@ -1,0 +1,184 @@
+"""Runs over MPI ranks (issue 17): halo exchange and migration, the same particles on 2 ranks
+as on 1, bit-identical resume, and the CLI under mpiexec with its outputs and errors.
+
+Each test starts ``mpiexec -n N python ...`` (MPICH from PyPI in CI: the test extras install
+mpi4py and mpich). Skipped where mpi4py or an mpiexec is missing."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from mpsflow.config import load_case
+from mpsflow.simulation import Simulation
+
+pytest.importorskip("mpi4py")
+
+HERE = Path(__file__).parent / "mpi"
+
+
+def _mpiexec() -> str | None:
+    beside = Path(sys.executable).parent / "mpiexec"
+    return str(beside) if beside.is_file() else shutil.which("mpiexec")
+
+
+MPIEXEC = _mpiexec()
+pytestmark = pytest.mark.skipif(MPIEXEC is None, reason="no mpiexec on this machine")
+# One Numba thread per rank: two ranks then fill this 2-core machine without oversubscribing.
+ENV = {**os.environ, "MPSFLOW_THREADS": "1"}
+
+
+def mpirun(n: int, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([MPIEXEC, "-n", str(n), sys.executable, *args], env=ENV,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def mpsflow(n: int, *args: str) -> subprocess.CompletedProcess:
+    return mpirun(n, "-m", "mpsflow.cli", *args)
+
+
+@pytest.mark.parametrize("ranks", [2, 3])
+def test_migration_and_halo_exchange(ranks):
+    """Every particle owned once, a particle crossing two slabs in one step, the ghosts exactly
+    the particles within the halo width, a refresh bringing the owners' values
+    (tests/mpi/halo_check.py)."""
+    done = mpirun(ranks, str(HERE / "halo_check.py"))
+    assert done.returncode == 0, done.stderr[-2000:]
+    import re
+
+    # (the ranks' lines may interleave)
+    assert sorted(int(r) for r in re.findall(r"ok (\d+)", done.stdout)) == list(range(ranks))
+
+
+def _serial(name: str, steps: int, preset: str | None, overrides: dict):
+    case = load_case(name, {"output.vtu": False, "output.hdf5": False,
+                            "output.figures": False, **overrides}, preset=preset)
+    case = load_case(name, {"output.vtu": False, "output.hdf5": False,
+                            "output.figures": False, **overrides,
+                            "time.end_time": steps * case.time.dt}, preset=preset)
+    sim = Simulation(case, output_dir=None)
+    sim.run()
+    return sim.particles
+
+
+@pytest.mark.parametrize("name,preset,steps", [
+    ("dam-break", None, 100),          # mps.c's stabilisers, the README's main case
+    ("dam-break", "consistent", 100),  # shifting, filter, extrapolated walls, corrected kernels
+    ("dam-break-gate", None, 60),      # a moving wall (the gate is lifted)
+])
+def test_two_ranks_give_the_particles_of_one(tmp_path, name, preset, steps):
+    """After the steps, 2 ranks and 1 rank agree to the solver's tolerance: positions within
+    1e-9 l0, pressures within 1e-6 of rho g H (measured: 1e-15 m and 1e-9 Pa for the dam
+    break, run to a solver rtol of 1e-12; the differences are summation order only)."""
+    overrides = {"solver.rtol": 1e-12}
+    one = _serial(name, steps, preset, overrides)
+    out = tmp_path / "two.npz"
+    args = [str(HERE / "run_case.py"), name, str(steps), str(out)]
+    args += [preset] if preset else []
+    args += ["solver.rtol=1e-12"]
+    done = mpirun(2, *args)
+    assert done.returncode == 0, done.stderr[-2000:]
+    two = np.load(out)
+    assert int(two["ranks"]) == 2 and int(two["steps"]) == steps
+    case = load_case(name)
+    l0 = case.particles.spacing
+    head = case.physics.density * 9.81 * (one.position[one.kind == 0, -1].max()
+                                          - one.position[one.kind == 0, -1].min())
+    assert np.abs(two["position"] - one.position).max() < 1e-9 * l0
+    assert np.abs(two["velocity"] - one.velocity).max() < 1e-9 * l0 / case.time.dt
+    assert np.abs(two["pressure_raw"] - one.pressure_raw).max() < 1e-6 * head
+    assert np.array_equal(two["surface"], one.surface)
+
+
+def test_cli_two_ranks_dam_break_outputs_and_bit_identical_resume(tmp_path):
+    """`mpiexec -n 2 mpsflow run dam-break` writes the outputs of a one-process run, its
+    summary says 2 ranks, and stopping at 0.05 s then resuming to 0.1 s ends bit for bit where
+    the straight run ends (the local state is a function of the particles alone)."""
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    done = mpsflow(2, "run", "dam-break", "--out", str(straight), "--quiet",
+                   "--set", "time.end_time=0.1", "--set", "output.figures=false")
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout == ""  # --quiet, and the other rank never prints
+    for name in ("summary.json", "diagnostics.csv", "frames.h5", "frames.pvd",
+                 "checkpoint.h5", "case.toml"):
+        assert (straight / name).is_file(), name
+    import json
+
+    summary = json.loads((straight / "summary.json").read_text())
+    assert summary["mpi_ranks"] == 2 and summary["steps"] == 100
+    first = mpsflow(2, "run", "dam-break", "--out", str(split), "--quiet",
+                    "--set", "time.end_time=0.05", "--set", "output.figures=false")
+    assert first.returncode == 0, first.stderr[-2000:]
+    second = mpsflow(2, "run", "--resume", str(split), "--quiet",
+                     "--set", "time.end_time=0.1")
+    assert second.returncode == 0, second.stderr[-2000:]
+    with h5py.File(straight / "checkpoint.h5") as a, h5py.File(split / "checkpoint.h5") as b:
+        assert int(a.attrs["step"]) == int(b.attrs["step"]) == 100
+        for field in ("position", "velocity", "pressure_raw", "surface"):
+            assert np.array_equal(a[f"particles/{field}"][()], b[f"particles/{field}"][()]), \
+                field
+    # The checkpoint of 2 ranks resumes on 1: a finished run is left as it is.
+    again = subprocess.run([sys.executable, "-m", "mpsflow.cli", "run", "--resume", str(split)],
+                           env=ENV, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0 and "nothing changed" in again.stdout
+
+
+def test_checkpoint_of_two_ranks_resumes_on_one(tmp_path):
+    """A run stopped on 2 ranks continues on 1 (and on 3) and stays close to the 2-rank run:
+    the state is global, only the summation order changes."""
+    run = tmp_path / "run"
+    done = mpsflow(2, "run", "dam-break", "--out", str(run), "--quiet",
+                   "--set", "time.end_time=0.03", "--set", "output.figures=false")
+    assert done.returncode == 0, done.stderr[-2000:]
+    three = tmp_path / "three"
+    shutil.copytree(run, three)
+    serial = subprocess.run([sys.executable, "-m", "mpsflow.cli", "run", "--resume", str(run),
+                             "--quiet", "--set", "time.end_time=0.05"],
+                            env=ENV, capture_output=True, text=True, timeout=300)
+    assert serial.returncode == 0, serial.stderr[-2000:]
+    on_three = mpsflow(3, "run", "--resume", str(three), "--quiet",
+                       "--set", "time.end_time=0.05")
+    assert on_three.returncode == 0, on_three.stderr[-2000:]
+    l0 = load_case("dam-break").particles.spacing
+    with h5py.File(run / "checkpoint.h5") as a, h5py.File(three / "checkpoint.h5") as b:
+        assert int(a.attrs["step"]) == int(b.attrs["step"]) == 50
+        gap = np.abs(a["particles/position"][()] - b["particles/position"][()]).max()
+    assert gap < 1e-9 * l0
+
+
+def test_cli_two_ranks_3d_case(tmp_path):
+    """`mpiexec -n 2 mpsflow run dam-break-3d` for 20 steps: it finishes with its outputs, and
+    its particles match a one-process run of the same steps."""
+    run = tmp_path / "run"
+    done = mpsflow(2, "run", "dam-break-3d", "--out", str(run), "--quiet",
+                   "--set", "time.end_time=0.02", "--set", "output.figures=false",
+                   "--set", "solver.rtol=1e-12")
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert (run / "frames.h5").is_file() and (run / "summary.json").is_file()
+    one = _serial("dam-break-3d", 20, None, {"solver.rtol": 1e-12})
+    l0 = load_case("dam-break-3d").particles.spacing
+    with h5py.File(run / "checkpoint.h5") as f:
+        assert int(f.attrs["step"]) == 20
+        assert np.abs(f["particles/position"][()] - one.position).max() < 1e-9 * l0
+
+
+def test_bad_input_on_two_ranks_is_one_line_and_exit_2(tmp_path):
+    """A user's mistake under mpiexec: one error line (rank 0 speaks), exit status 2, no rank
+    left waiting."""
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "keep.txt").write_text("x")
+    done = mpsflow(2, "run", "dam-break", "--out", str(tmp_path / "full"))
+    assert done.returncode == 2
+    lines = [line for line in done.stderr.splitlines() if line.startswith("mpsflow:")]
+    assert lines == [lines[0]] and "not empty" in lines[0]
+    assert (tmp_path / "full" / "keep.txt").read_text() == "x"
+    unknown = mpsflow(2, "run", "dam-break", "--set", "solver.mpi_method=lu")
+    assert unknown.returncode == 2
+    assert len([ln for ln in unknown.stderr.splitlines() if ln.startswith("mpsflow:")]) == 1
