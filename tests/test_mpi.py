@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from mpsflow.config import load_case
+from mpsflow.parallel import launcher_options
 from mpsflow.simulation import Simulation
 
 pytest.importorskip("mpi4py")
@@ -99,8 +100,11 @@ def test_two_ranks_give_the_particles_of_one(tmp_path, name, preset, steps):
 
 def test_cli_two_ranks_dam_break_outputs_and_bit_identical_resume(tmp_path):
     """`mpiexec -n 2 mpsflow run dam-break` writes the outputs of a one-process run, its
-    summary says 2 ranks, and stopping at 0.05 s then resuming to 0.1 s ends bit for bit where
-    the straight run ends (the local state is a function of the particles alone)."""
+    summary says 2 ranks, and stopping at 0.045 s then resuming to 0.1 s ends bit for bit
+    where the straight run ends. Step 46 is not one where the straight run re-cuts its slabs
+    (it re-cuts at steps 1, 38, 51, ... here), so this holds only because the checkpoint
+    keeps the decomposition and the preconditioner's source: without them the resumed run
+    differs by 2e-11 m (measured by deleting them)."""
     straight, split = tmp_path / "straight", tmp_path / "split"
     done = mpsflow(2, "run", "dam-break", "--out", str(straight), "--quiet",
                    "--set", "time.end_time=0.1", "--set", "output.figures=false")
@@ -114,7 +118,7 @@ def test_cli_two_ranks_dam_break_outputs_and_bit_identical_resume(tmp_path):
     summary = json.loads((straight / "summary.json").read_text())
     assert summary["mpi_ranks"] == 2 and summary["steps"] == 100
     first = mpsflow(2, "run", "dam-break", "--out", str(split), "--quiet",
-                    "--set", "time.end_time=0.05", "--set", "output.figures=false")
+                    "--set", "time.end_time=0.045", "--set", "output.figures=false")
     assert first.returncode == 0, first.stderr[-2000:]
     second = mpsflow(2, "run", "--resume", str(split), "--quiet",
                      "--set", "time.end_time=0.1")
@@ -182,3 +186,39 @@ def test_bad_input_on_two_ranks_is_one_line_and_exit_2(tmp_path):
     unknown = mpsflow(2, "run", "dam-break", "--set", "solver.mpi_method=lu")
     assert unknown.returncode == 2
     assert len([ln for ln in unknown.stderr.splitlines() if ln.startswith("mpsflow:")]) == 1
+
+
+# PETSc is not on PyPI as a wheel: CI has none, and the test below runs only where petsc4py
+# imports in this interpreter, or where MPSFLOW_PETSC_PYTHON names an interpreter that has it
+# (with MPSFLOW_PETSC_MPIEXEC, the launcher of the MPI it was built with). Checked on this
+# project's machine with Debian 12's python3-petsc4py (README, "Runs over MPI").
+def _petsc_route():
+    python = os.environ.get("MPSFLOW_PETSC_PYTHON")
+    if python:
+        return python, os.environ.get("MPSFLOW_PETSC_MPIEXEC", "mpiexec")
+    import importlib.util
+
+    if importlib.util.find_spec("petsc4py") is None:
+        return None
+    return sys.executable, MPIEXEC
+
+
+@pytest.mark.skipif(_petsc_route() is None, reason="petsc4py is not installed")
+@pytest.mark.parametrize("method", ["petsc-gamg", "petsc-hypre"])
+def test_petsc_solvers_give_the_particles_of_one_rank(tmp_path, method):
+    """The PPE as a distributed PETSc matrix, solved by PETSc's CG with GAMG or BoomerAMG:
+    100 dam-break steps on 2 ranks agree with 1 rank to the solver's tolerance (measured:
+    6e-15 m, 1.3e-7 Pa)."""
+    python, launcher = _petsc_route()
+    out = tmp_path / "petsc.npz"
+    done = subprocess.run([launcher, *launcher_options(launcher), "-n", "2", python, str(HERE / "run_case.py"),
+                           "dam-break", "100", str(out), "solver.rtol=1e-12",
+                           f"solver.mpi_method={method}"], env=ENV, capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    one = _serial("dam-break", 100, None, {"solver.rtol": 1e-12})
+    two = np.load(out)
+    assert int(two["ranks"]) == 2
+    l0 = load_case("dam-break").particles.spacing
+    assert np.abs(two["position"] - one.position).max() < 1e-9 * l0
+    assert np.array_equal(two["surface"], one.surface)

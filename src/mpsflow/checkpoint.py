@@ -46,6 +46,10 @@ def write_checkpoint(sim, path: Path | None = None) -> Path:
             f.attrs[f"timing_{key}"] = value
         for body in st.moving:  # where each moving wall is measured from
             f.create_dataset(f"motion/{body.name}/reference", data=body.reference)
+        partition = st.partition_state() if hasattr(st, "partition_state") else None
+        if partition is not None:  # an MPI run's decomposition (resumed on as many ranks)
+            for key, value in partition.items():
+                f.create_dataset(f"mpi/{key}", data=value)
         source = st.preconditioner_source()
         if source is not None:  # what rebuilds the multigrid hierarchy on resume
             position, surface, counters = source
@@ -76,6 +80,8 @@ def read_checkpoint(path: Path) -> dict:
                     "multigrid": None,
                     "motion": {name: f[f"motion/{name}/reference"][()]
                                for name in (f["motion"] if "motion" in f else [])}}
+            data["partition"] = ({key: f[f"mpi/{key}"][()] for key in f["mpi"]}
+                                 if "mpi" in f else None)
             if "stepper/multigrid_position" in f:
                 data["multigrid"] = (
                     f["stepper/multigrid_position"][()], f["stepper/multigrid_surface"][()],
@@ -116,6 +122,8 @@ def restore(sim, data: dict) -> None:
     st.timings.update(data["timings"])
     if data.get("multigrid") is not None:
         st.restore_preconditioner(*data["multigrid"])
+    if data.get("partition") is not None and hasattr(st, "restore_partition"):
+        st.restore_partition(data["partition"])
     sim.set_aggregates(data["aggregates"])
 
 

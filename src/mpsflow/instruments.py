@@ -24,6 +24,10 @@ import numpy as np
 from .operators import FLUID, WALL, kernel, squared_distance, weight
 
 
+# The radius, in l0, within which fluid neighbours are counted (front and gauges).
+COUNT_RADIUS = 2.1
+
+
 @kernel
 def fluid_neighbour_count(pos, kind, indptr, indices, re, out):
     n = pos.shape[0]
@@ -149,9 +153,13 @@ class Instruments:
 
     def record(self, sim) -> dict[str, float]:
         p = sim.particles
-        nl = sim.stepper.neighbors.update(p.position)
-        fluid_neighbour_count(p.position, p.kind, nl.indptr, nl.indices, 2.1 * self.l0,
-                              self.counts)
+        counted = getattr(sim.stepper, "fluid_counts", None)  # counted by the MPI ranks
+        if counted is not None and sim.stepper.fluid_counts_step == sim.step_index:
+            self.counts[:] = counted
+        else:
+            nl = sim.stepper.neighbors.update(p.position)
+            fluid_neighbour_count(p.position, p.kind, nl.indptr, nl.indices,
+                                  COUNT_RADIUS * self.l0, self.counts)
         n_fluid, front, u2, height = fluid_totals(p.position, p.velocity, p.kind, self.counts,
                                                   self.cfg.min_neighbours)
         rho = self.case.physics.density

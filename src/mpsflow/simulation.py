@@ -360,6 +360,9 @@ class Simulation:
         steps it asks for and return an empty dict."""
         if self.comm is None:
             return self._run()
+        if self.pre_step:  # every rank runs the same script: every rank refuses alike
+            raise CaseError("pre_step hooks change rank 0's copy of the particles only: they "
+                            "do not run over MPI ranks (callbacks do, on rank 0)")
         if self.comm.Get_rank() != 0:
             import numba
 
@@ -536,6 +539,10 @@ class Simulation:
             "threads": self.threads,
             "threads_reason": self.threads_reason,
             "mpi_ranks": 1 if self.comm is None else self.comm.Get_size(),
+            **({} if self.comm is None else {
+                "mpi_decompositions": self.stepper.decompositions,
+                "mpi_neighbour_builds_rank0": self.stepper.local_builds,
+                "mpi_ghosts_rank0": self.stepper.last_ghosts}),
             "timings_s": {k: round(v, 4) for k, v in self.stepper.timings.items()},
         }
 

@@ -65,3 +65,19 @@ def rank() -> int:
 
 def is_root() -> bool:
     return rank() == 0
+
+
+def launcher_options(launcher: str) -> list[str]:
+    """Options a launcher needs to start the tests and benchmarks here: Open MPI's mpirun
+    refuses to run as root and to place more ranks than cores unless told (MPICH's Hydra
+    needs neither)."""
+    import subprocess
+
+    try:
+        version = subprocess.run([launcher, "--version"], capture_output=True, text=True,
+                                 timeout=30).stdout
+    except (OSError, subprocess.SubprocessError):
+        return []
+    if "Open MPI" not in version and "OpenRTE" not in version:
+        return []
+    return (["--allow-run-as-root"] if os.geteuid() == 0 else []) + ["--oversubscribe"]

@@ -13,10 +13,6 @@ from __future__ import annotations
 
 import numpy as np
 
-# The fields that travel with a particle between ranks (arrays indexed by particle).
-CARRIED = ("position", "velocity", "kind", "ids", "pressure", "pressure_raw",
-           "number_density", "surface", "body", "moving", "reference", "n_previous")
-
 # Histogram bins per spacing when placing cuts: the cuts are then good to a quarter spacing.
 _BINS_PER_SPACING = 4
 _MAX_BINS = 1 << 22
@@ -102,6 +98,9 @@ class Halo:
         self.recv_counts = np.asarray(counts, dtype=np.int64)
         self.n_ghost = int(self.recv_counts.sum())
         self.sent = int(sum(idx.size for idx in self.send_index))
+        # Traffic of this halo so far (for the scaling benchmark): bytes sent, exchanges.
+        self.bytes_sent = 0
+        self.exchanges = 0
 
     @property
     def n_local(self) -> int:
@@ -109,7 +108,10 @@ class Halo:
 
     def gather_ghosts(self, fields: dict) -> dict:
         """Owned fields followed by the ghosts' fields (a new dict of new arrays)."""
-        incoming = self.comm.alltoall([_take(fields, idx) for idx in self.send_index])
+        outgoing = [_take(fields, idx) for idx in self.send_index]
+        self.bytes_sent += sum(a.nbytes for part in outgoing for a in part.values())
+        self.exchanges += 1
+        incoming = self.comm.alltoall(outgoing)
         parts = [fields] + [incoming[r] for r in range(len(incoming))
                             if r != self.comm.Get_rank()]
         return _concatenate(parts, fields)
@@ -121,12 +123,10 @@ class Halo:
             return
         me = self.comm.Get_rank()
         outgoing = [tuple(a[idx] for a in arrays) for idx in self.send_index]
+        self.bytes_sent += sum(a.nbytes for part in outgoing for a in part)
+        self.exchanges += 1
         incoming = self.comm.alltoall(outgoing)
         for k, a in enumerate(arrays):
             parts = [incoming[r][k] for r in range(len(incoming)) if r != me]
             if parts:
                 a[self.n_own:] = np.concatenate(parts)
-
-    def ghost_bytes(self, arrays: tuple[np.ndarray, ...]) -> int:
-        """Bytes this rank sends when it refreshes ``arrays``."""
-        return int(sum(a[:1].nbytes * idx.size for a in arrays for idx in self.send_index))

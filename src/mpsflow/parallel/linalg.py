@@ -55,6 +55,9 @@ class DistributedSystem:
         self.owned.sort_indices()
         is_owned_column = particle < halo.n_own
         self.block = sp.csr_matrix(self.owned[:, np.flatnonzero(is_owned_column)])
+        from ..pressure.multigrid import CSR
+
+        self.block_csr = CSR.from_scipy(self.block)
         self.work = np.zeros(n_local)
 
     def matvec(self, x: np.ndarray) -> np.ndarray:
@@ -74,27 +77,13 @@ class DistributedSystem:
         return m
 
 
-def _block_preconditioner(block: sp.csr_matrix):
-    """One V-cycle of classical AMG on this rank's block, as a function r -> z."""
-    n = block.shape[0]
-    if n == 0:
-        return lambda r: r.copy()
-    if n < 64:
-        dense = np.linalg.inv(block.toarray())
-        return lambda r: dense @ r
-    import pyamg
-
-    levels = pyamg.ruge_stuben_solver(block, max_coarse=64, keep=False)
-    return levels.aspreconditioner(cycle="V")
-
-
-def solve_builtin(dsys: DistributedSystem, b: np.ndarray, x0: np.ndarray, rtol: float,
-                  max_iterations: int) -> tuple[np.ndarray, int, float]:
-    """Preconditioned CG on the global system: (x, iterations, true relative residual)."""
+def _pcg(dsys: DistributedSystem, b: np.ndarray, x0: np.ndarray, rtol: float,
+         max_iterations: int, precondition) -> tuple[np.ndarray, int, float]:
+    """Preconditioned CG on the global system: (x, iterations or -1, true relative residual).
+    Every rank takes the same decisions: they follow global dot products only."""
     from mpi4py import MPI
 
     comm = dsys.comm
-    precondition = _block_preconditioner(dsys.block)
 
     def dots(*pairs):
         local = np.array([float(np.dot(a, c)) for a, c in pairs])
@@ -112,11 +101,15 @@ def solve_builtin(dsys: DistributedSystem, b: np.ndarray, x0: np.ndarray, rtol: 
     p = z.copy()
     rz, rr = dots((r, z), (r, r))
     iterations = 0
-    while np.sqrt(rr) > rtol * norm_b and iterations < max_iterations:
+    while np.sqrt(rr) > rtol * norm_b:
+        if iterations >= max_iterations:
+            iterations = -1
+            break
         ap = dsys.matvec(p)
         (pap,) = dots((p, ap))
         if not pap > 0.0:
-            break  # breakdown: reported by the residual check
+            iterations = -1  # breakdown: reported by the residual check
+            break
         alpha = rz / pap
         x += alpha * p
         r -= alpha * ap
@@ -131,17 +124,8 @@ def solve_builtin(dsys: DistributedSystem, b: np.ndarray, x0: np.ndarray, rtol: 
     return x, iterations, float(np.sqrt(tt) / norm_b)
 
 
-def petsc_available() -> bool:
-    try:
-        import petsc4py  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-def solve_petsc(dsys: DistributedSystem, b: np.ndarray, x0: np.ndarray, rtol: float,
-                max_iterations: int, preconditioner: str) -> tuple[np.ndarray, int, float]:
-    """PETSc CG with GAMG or BoomerAMG on the distributed AIJ matrix."""
+def _petsc():
+    """petsc4py's PETSc module, initialised, or a one-line error."""
     try:
         import petsc4py
 
@@ -150,53 +134,185 @@ def solve_petsc(dsys: DistributedSystem, b: np.ndarray, x0: np.ndarray, rtol: fl
     except ImportError:
         raise CaseError("solver.mpi_method = petsc-*: petsc4py is not installed (see the "
                         "README, 'Running on a cluster')") from None
-    from mpi4py import MPI
-
-    comm = PETSc.Comm(dsys.comm)
-    m = dsys.global_columns()
-    n, big = dsys.n_rows, dsys.n_global
-    a = PETSc.Mat().createAIJ(size=((n, big), (n, big)),
-                              csr=(m.indptr.astype(PETSc.IntType),
-                                   m.indices.astype(PETSc.IntType), m.data), comm=comm)
-    a.assemble()
-    vb = PETSc.Vec().createWithArray(np.ascontiguousarray(b), size=(n, big), comm=comm)
-    vx = PETSc.Vec().createWithArray(np.array(x0, dtype=float, copy=True), size=(n, big),
-                                     comm=comm)
-    ksp = PETSc.KSP().create(comm=comm)
-    ksp.setOperators(a)
-    ksp.setType("cg")
-    pc = ksp.getPC()
-    if preconditioner == "hypre":
-        pc.setType("hypre")
-        pc.setHYPREType("boomeramg")
-    else:
-        pc.setType("gamg")
-    ksp.setTolerances(rtol=rtol, atol=0.0, max_it=max_iterations)
-    ksp.setInitialGuessNonzero(True)
-    ksp.solve(vb, vx)
-    x = vx.getArray().copy()
-    iterations = ksp.getIterationNumber()
-    for obj in (ksp, a, vb, vx):
-        obj.destroy()
-    true = b - dsys.matvec(x)
-    tt = dsys.comm.allreduce(float(true @ true), op=MPI.SUM)
-    bb = dsys.comm.allreduce(float(b @ b), op=MPI.SUM)
-    return x, int(iterations), float(np.sqrt(tt / bb)) if bb > 0 else float(np.sqrt(tt))
+    return PETSc
 
 
-def solve(dsys: DistributedSystem, b, x0, method: str, rtol: float, max_iterations: int):
-    """Solve with the named MPI method; raise PressureSolveError (on every rank alike) when the
-    true relative residual misses the tolerance."""
-    if method == "cg-block-amg":
-        x, iterations, residual = solve_builtin(dsys, b, x0, rtol, max_iterations)
-    else:
-        x, iterations, residual = solve_petsc(dsys, b, x0, rtol, max_iterations,
-                                              method.removeprefix("petsc-"))
-    # As on one process: round-off between the recursive and the true residual, nothing more
-    # (PETSc's CG tests the preconditioned residual, which the same decade covers).
-    if not np.isfinite(residual) or residual > 10.0 * rtol:
-        raise PressureSolveError(
-            f"PPE solve ({method}, {dsys.comm.Get_size()} ranks) did not converge: relative "
-            f"residual {residual:.3e} after {iterations} iterations (solver.rtol = {rtol:g}, "
-            f"solver.max_iterations = {max_iterations})")
-    return x, iterations, residual
+class DistributedSolver:
+    """The PPE solve over the ranks, with its preconditioner kept across steps.
+
+    The preconditioner (each rank's block hierarchy, or PETSc's PC) is rebuilt when the
+    decomposition changes (:meth:`reset`), after ``reuse_steps`` solves, or once the solves
+    since the last build have needed :func:`~mpsflow.pressure.multigrid.rebuild_budget` more
+    iterations than the first one (the policy of the one-process solver, on global counts, so
+    that every rank decides alike); a stale one that misses the tolerance within three times
+    the fresh iteration count plus ten is rebuilt and the solve repeated."""
+
+    def __init__(self, comm, method: str, rtol: float, max_iterations: int,
+                 reuse_steps: int = 100):
+        if method not in MPI_SOLVERS:
+            raise CaseError(f"solver.mpi_method = {method!r}: expected one of "
+                            f"{', '.join(MPI_SOLVERS)}")
+        self.comm, self.method = comm, method
+        self.rtol, self.max_iterations, self.reuse_steps = rtol, max_iterations, reuse_steps
+        self.hierarchy = None  # built in: this rank's block hierarchy
+        self._ksp = None  # PETSc
+        self.fresh = True
+        self.age = 0
+        self.fresh_iterations = 0
+        self.excess = 0
+        self.builds = 0
+        self.built = False  # the last solve built a preconditioner
+
+    def reset(self) -> None:
+        self.fresh = True
+
+    def counters(self) -> dict[str, int]:
+        """The reuse policy's state, for a checkpoint (see :meth:`adopt`)."""
+        return {"age": self.age, "fresh_iterations": self.fresh_iterations,
+                "excess": self.excess, "builds": self.builds}
+
+    def adopt(self, dsys: "DistributedSystem", counters: dict[str, int]) -> None:
+        """Build the preconditioner from ``dsys`` (the system it was built from before a
+        checkpoint) and take the policy's counters: a resumed run then continues as the
+        uninterrupted one did."""
+        if self.method == "cg-block-amg":
+            self.hierarchy = _block_hierarchy(self.comm, dsys.block)
+        else:
+            a = self._petsc_matrix(dsys)
+            self._ksp = self._new_ksp(a)
+            self._ksp.setUp()
+            a.destroy()
+        for key, value in counters.items():
+            setattr(self, key, int(value))
+        self.fresh = False
+
+    def _stale(self, n_global: int) -> bool:
+        from ..pressure.multigrid import rebuild_budget
+
+        return (self.fresh or self.age >= self.reuse_steps
+                or self.excess >= rebuild_budget(n_global))
+
+    def solve(self, dsys: DistributedSystem, b: np.ndarray, x0: np.ndarray):
+        """(x, iterations, true relative residual); raises PressureSolveError on every rank
+        alike when the tolerance is missed."""
+        rebuild = self._stale(dsys.n_global)
+        x, iterations, residual = self._attempt(dsys, b, x0, rebuild)
+        if not rebuild and (iterations < 0 or residual > 10.0 * self.rtol):
+            rebuild = True  # a stale preconditioner: build a fresh one and solve again
+            x, iterations, residual = self._attempt(dsys, b, x0, True)
+        self.built = rebuild
+        if rebuild:
+            self.builds += 1
+            self.fresh = False
+            self.fresh_iterations = max(iterations, 1)
+            self.age = 1
+            self.excess = 0
+        else:
+            self.age += 1
+            self.excess += max(iterations - self.fresh_iterations, 0)
+        # As on one process: round-off between the recursive and the true residual, nothing
+        # more (PETSc's CG tests the preconditioned residual, which the same decade covers).
+        if iterations < 0 or not np.isfinite(residual) or residual > 10.0 * self.rtol:
+            raise PressureSolveError(
+                f"PPE solve ({self.method}, {self.comm.Get_size()} ranks) did not converge: "
+                f"relative residual {residual:.3e} after {max(iterations, 0)} iterations "
+                f"(solver.rtol = {self.rtol:g}, solver.max_iterations = "
+                f"{self.max_iterations})")
+        return x, iterations, residual
+
+    def _attempt(self, dsys, b, x0, rebuild: bool):
+        if self.method == "cg-block-amg":
+            limit = (self.max_iterations if rebuild else
+                     min(self.max_iterations, 3 * self.fresh_iterations + 10))
+            if rebuild or self.hierarchy is None:
+                self.hierarchy = _block_hierarchy(self.comm, dsys.block)
+            precondition = (self.hierarchy.preconditioner(dsys.block_csr)
+                            if self.hierarchy is not None else (lambda r: r.copy()))
+            return _pcg(dsys, b, x0, self.rtol, limit, precondition)
+        return self._petsc(dsys, b, x0, rebuild)
+
+    def _petsc_matrix(self, dsys):
+        PETSc = _petsc()
+        m = dsys.global_columns()
+        n, big = dsys.n_rows, dsys.n_global
+        a = PETSc.Mat().createAIJ(size=((n, big), (n, big)),
+                                  csr=(m.indptr.astype(PETSc.IntType),
+                                       m.indices.astype(PETSc.IntType), m.data),
+                                  comm=PETSc.Comm(dsys.comm))
+        a.assemble()
+        return a
+
+    def _new_ksp(self, a):
+        PETSc = _petsc()
+        if self._ksp is not None:
+            self._ksp.destroy()
+        ksp = PETSc.KSP().create(comm=a.getComm())
+        ksp.setType("cg")
+        pc = ksp.getPC()
+        if self.method == "petsc-hypre":
+            pc.setType("hypre")
+            pc.setHYPREType("boomeramg")
+        else:
+            pc.setType("gamg")
+        ksp.setInitialGuessNonzero(True)
+        if PETSc.Options().getAll():  # PETSC_OPTIONS (e.g. -pc_gamg_threshold 0.05) tune it
+            ksp.setFromOptions()  # (only then: it also changes GAMG's defaults, 8.4 -> 13
+            # iterations per step at a million, measured)
+        ksp.setOperators(a)
+        _reuse(ksp, False)
+        return ksp
+
+    def _petsc(self, dsys, b, x0, rebuild: bool):
+        PETSc = _petsc()
+        from mpi4py import MPI
+
+        comm = PETSc.Comm(dsys.comm)
+        n, big = dsys.n_rows, dsys.n_global
+        a = self._petsc_matrix(dsys)
+        if rebuild or self._ksp is None:
+            ksp = self._ksp = self._new_ksp(a)
+        else:
+            ksp = self._ksp
+            ksp.setOperators(a)
+            _reuse(ksp, True)  # the PC of the last build, on today's matrix
+        limit = (self.max_iterations if rebuild else
+                 min(self.max_iterations, 3 * self.fresh_iterations + 10))
+        ksp.setTolerances(rtol=self.rtol, atol=0.0, max_it=limit)
+        vb = PETSc.Vec().createWithArray(np.ascontiguousarray(b, dtype=float), size=(n, big),
+                                         comm=comm)
+        vx = PETSc.Vec().createWithArray(np.array(x0, dtype=float, copy=True), size=(n, big),
+                                         comm=comm)
+        ksp.solve(vb, vx)
+        x = vx.getArray().copy()
+        iterations = ksp.getIterationNumber() if ksp.getConvergedReason() > 0 else -1
+        for obj in (a, vb, vx):
+            obj.destroy()
+        true = b - dsys.matvec(x)
+        tt = dsys.comm.allreduce(float(true @ true), op=MPI.SUM)
+        bb = dsys.comm.allreduce(float(b @ b), op=MPI.SUM)
+        return x, int(iterations), float(np.sqrt(tt / bb)) if bb > 0 else float(np.sqrt(tt))
+
+
+def _reuse(ksp, flag: bool) -> None:
+    """Keep (or not) the KSP's preconditioner when its operator changes (KSP's method in
+    newer petsc4py, PC's in older ones)."""
+    target = ksp if hasattr(ksp, "setReusePreconditioner") else ksp.getPC()
+    target.setReusePreconditioner(flag)
+
+
+def _block_hierarchy(comm, block: sp.csr_matrix):
+    """This rank's block hierarchy (classical AMG, :class:`~mpsflow.pressure.multigrid.
+    Hierarchy`), or None for an empty block. A failed build fails on every rank."""
+    from ..pressure.multigrid import Hierarchy
+
+    failed = False
+    hierarchy = None
+    if block.shape[0]:
+        try:
+            hierarchy = Hierarchy.build(block)
+        except np.linalg.LinAlgError:
+            failed = True
+    if any(comm.allgather(failed)):
+        raise PressureSolveError("PPE block preconditioner: a coarse level is not positive "
+                                 "definite on some rank")
+    return hierarchy

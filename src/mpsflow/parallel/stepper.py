@@ -11,12 +11,11 @@ filter and the shifting. Two global properties are found collectively: the PPE (
 :mod:`mpsflow.parallel.linalg`) and which inner particles have a path to a Dirichlet particle
 (a flood fill repeated across the cuts until no rank's flags change).
 
-At the start of every step the slabs are re-cut from the particles (equal counts), the
-particles migrate to their new owners, are sorted by id and receive fresh ghosts within
-``largest radius + HALO_MARGIN l0``: the local state is then a function of the particles alone,
-so a run resumed from a checkpoint repeats the same steps bit for bit on the same rank count.
-Neighbour lists are rebuilt on the local particles at each stage (no Verlet reuse: the local
-set changes every step).
+The slabs are cut from the particles (equal counts) on the first step and again once a
+particle has moved a quarter of the ghost margin; the particles then migrate to their new
+owners, are sorted by id and receive fresh ghosts within ``largest radius + HALO_MARGIN l0``.
+In between, each rank keeps its particles and only refreshes its ghosts, so the local Verlet
+lists (the one-process rule) and the block preconditioners are reused across steps.
 
 Rank 0 keeps the whole particle set (gathered after every step), so the outputs, diagnostics,
 probes and checkpoints of :class:`~mpsflow.simulation.Simulation` are those of a one-process
@@ -27,6 +26,7 @@ from __future__ import annotations
 
 import signal
 import sys
+from types import SimpleNamespace
 import time as _time
 import traceback
 
@@ -34,7 +34,8 @@ import numpy as np
 
 from .. import operators as ops
 from ..errors import SimulationError
-from ..neighbors import VerletNeighbors, build_neighbor_list
+from ..instruments import COUNT_RADIUS, fluid_neighbour_count
+from ..neighbors import VerletNeighbors
 from ..particles import FLUID, WALL
 from ..pressure import SOURCE_TERMS, SURFACE_DETECTORS, SourceContext, SurfaceContext
 from ..pressure import assemble_ppe
@@ -43,18 +44,16 @@ from ..pressure.gradients import GRADIENTS
 from ..pressure.sources import NEEDS_START_DENSITY, NEEDS_START_RATE
 from ..step import NEIGHBOUR_SKIN, StepStats
 from . import linalg
-from .halo import CARRIED, Halo, balanced_cuts, migrate
+from .halo import Halo, balanced_cuts, migrate
 
-# Ghosts reach this many spacings beyond the largest radius: a particle may move up to half
-# of it within one step before an owned particle could miss a neighbour (checked every step).
-HALO_MARGIN = 1.0
+# Ghosts reach this many spacings beyond the largest radius: particles may move up to half of
+# it, after the ghosts were chosen, before an owned particle could miss a neighbour (checked
+# after every step). The slabs are re-cut once a particle has moved REDECOMPOSE margins.
+HALO_MARGIN = 2.0
+REDECOMPOSE = 0.25
 
 # The fields rank 0 gathers after every step (the others do not change).
 GATHERED = ("position", "velocity", "pressure", "pressure_raw", "number_density", "surface")
-
-
-class _NoReusedHierarchy:
-    multigrid = None
 
 
 class DistributedStepper:
@@ -86,24 +85,46 @@ class DistributedStepper:
         self._slot[particles.ids] = np.arange(n)
         self.n_start = np.zeros(n if self.needs_start_density else 0)
         self.n_previous: np.ndarray | None = None
-        self.pressure_solver = _NoReusedHierarchy()
-        self.method = case.solver.mpi_method
+        self.solver = linalg.DistributedSolver(comm, case.solver.mpi_method, case.solver.rtol,
+                                               case.solver.max_iterations,
+                                               case.solver.reuse_steps)
+        self.pressure_solver = SimpleNamespace(multigrid=self.solver)  # (its build count)
         self.step_index = 0
         self.time = 0.0
         self.timings = {"neighbors": 0.0, "explicit": 0.0, "walls": 0.0, "ppe_assembly": 0.0,
                         "ppe_solve": 0.0, "gradient": 0.0, "halo": 0.0}
-        self._owned: dict | None = None  # this rank's particles, after the first step
+        self._local: dict | None = None  # owned + ghost particles' arrays (owned first)
+        self._halo = None
+        self._recut = True
+        self.decompositions = 0  # times the slabs were re-cut
+        # Rank 0: the decomposition and the preconditioner's source, for checkpoints; and
+        # those read from a checkpoint, for the first step after a resume.
+        self._owner = self._anchor_all = self._cuts = None
+        self._stored_partition = None
+        self._stored_preconditioner = None
+        self._adopt_pending = None
+        self._mg_position = self._mg_surface = None
+        # Rank 0: each particle's fluid neighbours within COUNT_RADIUS l0 after the last step
+        # (the instruments read them), and that step.
+        self.fluid_counts = np.zeros(n, dtype=np.int32)
+        self.fluid_counts_step = -1
         # Per step, for the benchmark: ghosts held and bytes sent in halo refreshes.
         self.last_ghosts = 0
         self.last_halo_bytes = 0
+        self.last_exchanges = 0  # ghost exchanges in the last step (CG products included)
         self.last_messages = 0
 
     # ------------------------------------------------------------- the one-process interface
     def preconditioner_source(self):
-        return None  # no hierarchy is reused across steps here
+        """Rank 0: (positions, surface flags, policy counters) the current preconditioner was
+        built from, as for one process: a checkpoint stores them, a resume rebuilds it."""
+        if self.rank != 0 or self._mg_position is None:
+            return None
+        return self._mg_position, self._mg_surface, self.solver.counters()
 
     def restore_preconditioner(self, position, surface, counters) -> None:
-        pass
+        self._stored_preconditioner = (np.ascontiguousarray(position),
+                                       np.ascontiguousarray(surface), dict(counters))
 
     def step(self) -> StepStats:
         """Rank 0: take one step on every rank."""
@@ -144,7 +165,10 @@ class DistributedStepper:
     # ------------------------------------------------------------- distribution
     def _scatter(self) -> dict:
         """The first step: rank 0 hands out the particle set (after any resume) in equal
-        contiguous chunks; the first migration puts them in their slabs."""
+        contiguous chunks, or by the checkpoint's ranks; the first cut puts them in their
+        slabs. Each particle carries its Particles fields, its moving body and rest position
+        (``moving``, ``reference``), n^k for the sources that read n^(k-1)
+        (``n_previous``) and the instruments' fluid-neighbour count."""
         comm = self.comm
         chunks = None
         if self.rank == 0:
@@ -160,16 +184,42 @@ class DistributedStepper:
                 reference[body.indices] = body.reference
             fields["moving"] = moving
             fields["reference"] = reference
+            fields["fluid_count"] = np.zeros(n, dtype=np.int32)
             fields["n_previous"] = (self.n_start.copy() if self.needs_start_density
                                     else np.zeros(n))
-            bounds = np.linspace(0, n, self.size + 1).astype(np.int64)
-            chunks = [{k: np.ascontiguousarray(v[bounds[r]:bounds[r + 1]])
-                       for k, v in fields.items()} for r in range(self.size)]
+            stored = self._stored_partition
+            if stored is not None:  # resumed on the rank count that wrote the checkpoint
+                owner = stored["owner"]
+                chunks = [{k: np.ascontiguousarray(v[owner == r]) for k, v in fields.items()}
+                          for r in range(self.size)]
+                for r, chunk in enumerate(chunks):
+                    chunk["anchor"] = np.ascontiguousarray(stored["anchor"][owner == r])
+            else:
+                bounds = np.linspace(0, n, self.size + 1).astype(np.int64)
+                chunks = [{k: np.ascontiguousarray(v[bounds[r]:bounds[r + 1]])
+                           for k, v in fields.items()} for r in range(self.size)]
         self._has_previous = comm.bcast(self.n_previous is not None if self.rank == 0
                                         else None, root=0)
         self.step_index, self.time = comm.bcast((self.step_index, self.time) if self.rank == 0
                                                 else None, root=0)
-        return comm.scatter(chunks, root=0)
+        cuts = comm.bcast(None if self.rank != 0 or self._stored_partition is None
+                          else self._stored_partition["cuts"], root=0)
+        return comm.scatter(chunks, root=0), cuts
+
+    # ------------------------------------------------------------- checkpoints
+    def partition_state(self) -> dict | None:
+        """Rank 0: what a checkpoint needs to resume this decomposition exactly: each
+        particle's rank and its position when the ghosts were chosen, and the cuts."""
+        if self.rank != 0 or self._owner is None:
+            return None
+        return {"ranks": np.array([self.size]), "owner": self._owner,
+                "anchor": self._anchor_all, "cuts": self._cuts}
+
+    def restore_partition(self, state: dict) -> None:
+        """Rank 0, on resume: reuse the checkpoint's decomposition when the rank count is the
+        same (then the run repeats the uninterrupted one bit for bit); else cut afresh."""
+        if int(state["ranks"][0]) == self.size:
+            self._stored_partition = state
 
     def _collective(self, fn):
         """Run ``fn`` here; if it raised SimulationError on any rank, raise it on all."""
@@ -185,11 +235,13 @@ class DistributedStepper:
         return result
 
     def _neighbours(self, pos):
-        # With the one-process list's skin: the gradient, filter and shifting use the list
-        # of n* after the correction has moved the particles.
-        d = self.derived
-        radius = d.largest_radius + NEIGHBOUR_SKIN * d.spacing
-        return self._collective(lambda: build_neighbor_list(pos, radius))
+        """The local Verlet list (the one-process list's skin and rebuild rule, on this
+        rank's owned + ghost particles), a failure raised on every rank."""
+        lists = self._lists
+        before = lists.builds
+        result = self._collective(lambda: lists.update(pos))
+        self.local_builds += lists.builds - before
+        return result
 
     def _check_finite(self, pos, vel, ids, n_own, where: str) -> None:
         from mpi4py import MPI
@@ -229,20 +281,10 @@ class DistributedStepper:
         stats = StepStats(step=self.step_index + 1)
         tm = self.timings
         t0 = clock()
-        owned = self._scatter() if self._owned is None else self._owned
-        cuts = balanced_cuts(comm, owned["position"][:, 0], d.spacing)
-        owned = migrate(comm, owned, cuts)
-        halo = Halo(comm, owned["position"], cuts, self.halo_width)
-        local = halo.gather_ghosts(owned)
-        refreshed = [0]
-
-        def refresh(*arrays):
-            refreshed[0] += halo.ghost_bytes(arrays)
-            halo.refresh(*arrays)
-
+        halo, local = self._decomposition()
+        refresh = halo.refresh
         n_own, n = halo.n_own, halo.n_local
         pos, vel, kind = local["position"], local["velocity"], local["kind"]
-        start = pos[:n_own].copy()
         dim = pos.shape[1]
         t1 = clock()
         tm["halo"] += t1 - t0
@@ -333,9 +375,13 @@ class DistributedStepper:
         rhs[surface[row_particle] != 0] = 0.0  # Dirichlet rows: P = 0
         t5 = clock()
         tm["ppe_assembly"] += t5 - t4
-        x, iterations, residual = linalg.solve(dsys, rhs, local["pressure_raw"][row_particle],
-                                               self.method, case.solver.rtol,
-                                               case.solver.max_iterations)
+        if comm.bcast(self._adopt_pending is not None if self.rank == 0 else None, root=0):
+            self._adopt(halo, local)
+        x, iterations, residual = self.solver.solve(dsys, rhs,
+                                                    local["pressure_raw"][row_particle])
+        if self.solver.built:  # rank 0 keeps what it was built from (for checkpoints)
+            self._gather_preconditioner_source(local["ids"][:n_own], pos[:n_own],
+                                               surface[:n_own])
         t6 = clock()
         tm["ppe_solve"] += t6 - t5
         raw = local["pressure_raw"]
@@ -392,23 +438,28 @@ class DistributedStepper:
         t7 = clock()
         tm["gradient"] += t7 - t6
         self._check_finite(pos, vel, local["ids"], n_own, "after the pressure correction")
-        moved = float(np.sqrt(((pos[:n_own] - start) ** 2).sum(axis=1).max())) if n_own else 0.0
-        moved = comm.allreduce(moved, op=MPI.MAX)
+        # The ghosts' positions and velocities for the next step, and whether the ghost layers
+        # still cover every neighbour (see _decomposition).
+        refresh(pos, vel)
+        moved = self._moved(pos[:n_own], self._anchor)
         if moved > 0.5 * HALO_MARGIN * d.spacing:
             raise SimulationError(
-                f"step {self.step_index + 1}: a particle moved {moved / d.spacing:.3g} l0 in one "
-                f"step, more than the ghost layers cover over several ranks "
+                f"step {self.step_index + 1}: a particle moved {moved / d.spacing:.3g} l0 since "
+                f"the ghost layers were set, more than they cover over several ranks "
                 f"({0.5 * HALO_MARGIN:g} l0); reduce time.dt")
-
-        # The particles this rank owns now, for the next step.
-        kept = {name: local[name][:n_own] for name in CARRIED if name != "n_previous"}
-        kept["n_previous"] = n_start[:n_own] if self.needs_start_density else np.zeros(n_own)
-        self._owned = {k: np.ascontiguousarray(v) for k, v in kept.items()}
+        self._recut = moved > REDECOMPOSE * HALO_MARGIN * d.spacing
+        if self.needs_start_density:
+            local["n_previous"][:] = n_start
         self._has_previous = True
+        # The instruments' fluid-neighbour counts, here rather than on rank 0's whole set.
+        if COUNT_RADIUS * d.spacing <= d.largest_radius:
+            nl = self._neighbours(pos)
+            fluid_neighbour_count(pos, kind, nl.indptr, nl.indices, COUNT_RADIUS * d.spacing,
+                                  local["fluid_count"])
         self.last_ghosts = halo.n_ghost
-        self.last_halo_bytes = refreshed[0]
+        self.last_halo_bytes = halo.bytes_sent - self._bytes_at_start
+        self.last_exchanges = halo.exchanges - self._exchanges_at_start
         self.last_messages = int(np.count_nonzero([i.size for i in halo.send_index]))
-        self.local_builds += 3 if scheme.collision else 2
         self._gather()
         self.step_index += 1
         self.time = self.step_index * dt
@@ -424,11 +475,120 @@ class DistributedStepper:
         stats.ppe_rows, stats.n_surface, stats.unconnected = (int(v) for v in totals)
         return stats
 
+    def _decomposition(self):
+        """(halo, local arrays) for this step. The slabs are re-cut, the particles migrate and
+        the ghosts are chosen anew on the first step and once a particle has moved more than
+        REDECOMPOSE ghost margins since the last time; in between, the same particles stay on
+        each rank and only the ghosts' values are refreshed, so the neighbour lists and the
+        preconditioner can be reused. Ghosts reach ``largest radius + HALO_MARGIN l0`` beyond
+        the slab: while no particle has moved half a margin, an owned particle cannot have a
+        neighbour that is not here (checked after every step)."""
+        d = self.derived
+        if self._local is not None and not self._recut:
+            halo = self._halo
+        else:
+            cuts = None
+            if self._local is None:
+                owned, cuts = self._scatter()
+            else:
+                n_own = self._halo.n_own
+                owned = {k: np.ascontiguousarray(v[:n_own]) for k, v in self._local.items()}
+            anchor = owned.pop("anchor", None)
+            if cuts is not None:  # the checkpoint's decomposition, as it was chosen
+                order = np.argsort(owned["ids"], kind="stable")
+                owned = {k: v[order] for k, v in owned.items()}
+                anchor = anchor[order]
+                moved = self._moved(owned["position"], anchor)
+                self._recut = moved > REDECOMPOSE * HALO_MARGIN * d.spacing
+                self._adopt_pending = self._stored_preconditioner
+            if cuts is None or self._recut:
+                cuts = balanced_cuts(self.comm, owned["position"][:, 0], d.spacing)
+                owned = migrate(self.comm, owned, cuts)
+                anchor = owned["position"].copy()
+                self._adopt_pending = None
+                self._gather_partition(owned["ids"], anchor, cuts)
+                self.decompositions += 1
+            halo = Halo(self.comm, anchor, cuts, self.halo_width)
+            self._local = halo.gather_ghosts(owned)
+            self._halo = halo
+            self._cuts = cuts
+            self._anchor = anchor
+            self._lists = VerletNeighbors(cutoff=d.largest_radius,
+                                          skin=NEIGHBOUR_SKIN * d.spacing)
+            self.solver.reset()  # new blocks
+            self._recut = False
+            self._stored_partition = self._stored_preconditioner = None
+        self._bytes_at_start, self._exchanges_at_start = halo.bytes_sent, halo.exchanges
+        return halo, self._local
+
+    def _moved(self, position, anchor) -> float:
+        """The largest distance any owned particle (of any rank) is from its anchor."""
+        from mpi4py import MPI
+
+        moved = (float(np.sqrt(((position - anchor) ** 2).sum(axis=1).max()))
+                 if position.shape[0] else 0.0)
+        return self.comm.allreduce(moved, op=MPI.MAX)
+
+    def _gather_partition(self, ids, anchor, cuts) -> None:
+        """Rank 0 records the new decomposition (for checkpoints)."""
+        parts = self.comm.gather((ids, anchor), root=0)
+        if self.rank != 0:
+            return
+        n, dim = self.particles.position.shape
+        if self._owner is None:
+            self._owner = np.zeros(n, dtype=np.int32)
+            self._anchor_all = np.zeros((n, dim))
+        for r, (part_ids, part_anchor) in enumerate(parts):
+            slots = self._slot[part_ids]
+            self._owner[slots] = r
+            self._anchor_all[slots] = part_anchor
+        self._cuts = cuts
+
+    def _gather_preconditioner_source(self, ids, position, surface) -> None:
+        parts = self.comm.gather((ids, position, surface), root=0)
+        if self.rank != 0:
+            return
+        if self._mg_position is None:
+            self._mg_position = np.zeros_like(self.particles.position)
+            self._mg_surface = np.zeros_like(self.particles.surface)
+        for part_ids, part_position, part_surface in parts:
+            slots = self._slot[part_ids]
+            self._mg_position[slots] = part_position
+            self._mg_surface[slots] = part_surface
+
+    def _adopt(self, halo, local) -> None:
+        """After a resume on the same decomposition: rebuild the preconditioner the
+        uninterrupted run was using, from the positions and surface flags it was built from
+        (rank 0 hands each rank those of its particles), and take its policy counters."""
+        d, case, scheme = self.derived, self.case, self.case.scheme
+        wanted = self.comm.gather(local["ids"], root=0)
+        replies = None
+        if self.rank == 0:
+            position, surface, counters = self._adopt_pending
+            replies = [(position[self._slot[ids]], surface[self._slot[ids]], counters)
+                       for ids in wanted]
+        position, surface, counters = self.comm.scatter(replies, root=0)
+        kind = local["kind"]
+        nl = self._collective(lambda: VerletNeighbors(
+            d.largest_radius, NEIGHBOUR_SKIN * d.spacing).update(position))
+        reached = self._reached(halo, position, kind, surface, nl, d.re_laplacian)
+        system = assemble_ppe(position, kind, surface, nl.indptr, nl.indices, d.re_laplacian,
+                              d.n0_laplacian, d.lam, case.physics.density,
+                              scheme.compressibility, case.time.dt, solved_rows(kind),
+                              laplacian=scheme.laplacian, spacing=d.spacing, reached=reached)
+        self.solver.adopt(linalg.DistributedSystem(self.comm, halo, system), counters)
+        if self.rank == 0:  # still the source of the preconditioner in use
+            self._mg_position, self._mg_surface = self._adopt_pending[:2]
+        self._adopt_pending = None
+
     def _gather(self) -> None:
         """Rank 0's whole particle set (and n^k) takes every rank's owned particles."""
-        owned = self._owned
+        n_own = self._halo.n_own
         names = GATHERED + (("n_previous",) if self.needs_start_density else ())
-        parts = self.comm.gather({name: owned[name] for name in names + ("ids",)}, root=0)
+        counting = COUNT_RADIUS * self.derived.spacing <= self.derived.largest_radius
+        names += ("fluid_count",) if counting else ()
+        parts = self.comm.gather({name: self._local[name][:n_own] for name in names + ("ids",)},
+                                 root=0)
         if self.rank != 0:
             return
         p = self.particles
@@ -438,6 +598,10 @@ class DistributedStepper:
                 getattr(p, name)[ids] = part[name]
             if self.needs_start_density:
                 self.n_start[ids] = part["n_previous"]
+            if counting:
+                self.fluid_counts[ids] = part["fluid_count"]
+        if counting:
+            self.fluid_counts_step = self.step_index + 1
         if self.needs_start_density:
             self.n_previous = self.n_start  # only its presence matters (see Stepper.step)
 

@@ -458,6 +458,25 @@ class Hierarchy:
                    work=np.zeros((4, offsets[8, -1] - offsets[8, 1])),
                    vectors=tuple(np.zeros(n0) for _ in range(6)), size=n0, levels=nlev)
 
+    def preconditioner(self, matrix: CSR | sp.csr_matrix):
+        """z = M^-1 r, one V-cycle of this hierarchy smoothed on ``matrix`` at the finest level
+        (same size as the hierarchy's), as a function of r: the block preconditioner of the
+        distributed solve (:mod:`mpsflow.parallel.linalg`)."""
+        ptr, idx, val = _csr_parts(matrix)
+        r_scratch, diag, frozen = self.vectors[3], self.vectors[4], self.vectors[5]
+        _diagonal(ptr, idx, val, diag)
+        if not np.all(diag > 0.0):
+            raise np.linalg.LinAlgError("a row without a positive diagonal")
+
+        def apply(r: np.ndarray) -> np.ndarray:
+            z = np.empty(r.shape[0])
+            _vcycle(ptr, idx, val, diag, r_scratch, frozen, self.h_int, self.h_val,
+                    self.offsets, self.lower, self.work,
+                    np.ascontiguousarray(r, dtype=np.float64), z)
+            return z
+
+        return apply
+
     def solve(self, matrix: CSR | sp.csr_matrix, b: np.ndarray, x0: np.ndarray | None,
               rtol: float, max_iterations: int) -> tuple[np.ndarray, int]:
         """PCG on ``matrix`` (same size as the hierarchy's); iterations = -1 if it failed."""

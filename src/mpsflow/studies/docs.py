@@ -407,6 +407,30 @@ BENCH_VOLATILE = ("ms/step", "µs per particle-step", "peak RSS [MB]", "bytes/pa
                   "PPE assembly", "PPE solve", "rest", "build [s]",
                   "share of the step moving walls")
 
+def _bench_mpi(work: Path, workers: int, root: Path) -> Products:
+    out = work / "mpi-builtin"
+    subprocess.run([sys.executable, str(_repo_root() / "benchmarks" / "mpi_scaling.py"),
+                    "--size", "1m", "--ranks", "1,2", "--out", str(out)], check=True)
+    return Products(files={"docs/bench/mpi-builtin/mpi.json": out / "mpi.json",
+                           "docs/bench/mpi-builtin/mpi.md": out / "mpi.md"})
+
+
+def _scaling(work: Path, workers: int, root: Path) -> Products:
+    from . import scaling
+
+    measured = scaling.load_measured(root)
+    table = scaling.measured_table(measured)
+    model = scaling.model_table(scaling.model_rows(measured,
+                                                   scaling.one_thread_3d_cost(root)))
+    return Products(blocks={("README.md", "readme-mpi"): table,
+                            ("docs/scaling.md", "scaling-measured"): table,
+                            ("docs/scaling.md", "scaling-model"): model})
+
+
+SCALING_VOLATILE = ("ms/step", "speed-up", "solve share", "halo + gather share",
+                    "compute [s]", "halo [s]", "latency [s]", "step without gather [s]")
+
+
 def _analytic(work: Path, workers: int, root: Path) -> Products:
     """The analytic cases for every preset at both levels; the findings written below the
     table's mark in docs/analytic.md are kept (studies/analytic.py, write_doc)."""
@@ -466,6 +490,17 @@ TARGETS: dict[str, Target] = {t.name: t for t in [
            "docs/bench/bench-2d.json and bench-3d.json)", ("README.md",), _readme_bench,
            "under a second (no run)", checked=True, volatile=BENCH_VOLATILE,
            blocks=(("README.md", "readme-bench"),)),
+    Target("bench-mpi", "python benchmarks/mpi_scaling.py --size 1m --ranks 1,2 --out OUT",
+           (), _bench_mpi, "about 2 min (a million particles on 1, then 2 ranks)",
+           volatile=SCALING_VOLATILE,
+           files=("docs/bench/mpi-builtin/mpi.json", "docs/bench/mpi-builtin/mpi.md")),
+    Target("scaling", "python -m mpsflow.studies.docs --only scaling (from "
+           "docs/bench/mpi-*/mpi.json and bench-3d.json; the PETSc rows by "
+           "benchmarks/mpi_scaling.py --method petsc-hypre|petsc-gamg, see docs/scaling.md)",
+           ("README.md", "docs/scaling.md"), _scaling, "under a second (no run)",
+           checked=True, volatile=SCALING_VOLATILE,
+           blocks=(("README.md", "readme-mpi"), ("docs/scaling.md", "scaling-measured"),
+                   ("docs/scaling.md", "scaling-model"))),
     Target("geometry-bench", "python benchmarks/geometry_bench.py --out OUT", ("README.md",),
            _geometry_bench, "25 s (a million particles, each case in its own process)",
            checked=True, volatile=("build [s]", "peak RSS [MB]", "bytes/particle", "ms/step",
