@@ -72,7 +72,8 @@ def _serial(name: str, steps: int, preset: str | None, overrides: dict):
 @pytest.mark.parametrize("name,preset,steps", [
     ("dam-break", None, 100),          # mps.c's stabilisers, the README's main case
     ("dam-break", "consistent", 100),  # shifting, filter, extrapolated walls, corrected kernels
-    ("dam-break-gate", None, 60),      # a moving wall (the gate is lifted)
+    ("dam-break-gate", "consistent", 60),  # a moving wall (the gate is lifted), its
+                                           # acceleration in the extrapolated wall pressure
 ])
 def test_two_ranks_give_the_particles_of_one(tmp_path, name, preset, steps):
     """After the steps, 2 ranks and 1 rank agree to the solver's tolerance: positions within
@@ -222,3 +223,53 @@ def test_petsc_solvers_give_the_particles_of_one_rank(tmp_path, method):
     l0 = load_case("dam-break").particles.spacing
     assert np.abs(two["position"] - one.position).max() < 1e-9 * l0
     assert np.array_equal(two["surface"], one.surface)
+
+
+def test_ctrl_c_stops_every_rank_and_the_run_resumes(tmp_path):
+    """SIGINT to mpiexec: rank 0 finishes the step, checkpoints and releases the others; the
+    launcher exits 130 and a resume on 2 ranks finishes the run."""
+    import signal
+    import time
+
+    run = tmp_path / "run"
+    proc = subprocess.Popen([MPIEXEC, "-n", "2", sys.executable, "-m", "mpsflow.cli", "run",
+                             "dam-break", "--out", str(run), "--quiet",
+                             "--set", "output.figures=false"], env=ENV,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    diagnostics = run / "diagnostics.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:  # wait until steps are being taken
+        if diagnostics.is_file() and diagnostics.stat().st_size > 0:
+            break
+        time.sleep(0.2)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err[-2000:]
+    assert "stopped by SIGINT" in err
+    with h5py.File(run / "checkpoint.h5") as f:
+        stopped = int(f.attrs["step"])
+    assert 0 < stopped < 1000
+    done = mpsflow(2, "run", "--resume", str(run), "--quiet")
+    assert done.returncode == 0, done.stderr[-2000:]
+    with h5py.File(run / "checkpoint.h5") as f:
+        assert int(f.attrs["step"]) == 1000
+
+
+def test_pre_step_hooks_are_refused_over_mpi(tmp_path):
+    """A pre_step hook would change rank 0's copy only: every rank refuses it, one line."""
+    script = tmp_path / "hook.py"
+    script.write_text(
+        "import sys\n"
+        "from mpsflow import Simulation, load_case, parallel\n"
+        "from mpsflow.errors import CaseError\n"
+        "sim = Simulation(load_case('dam-break', {'time.end_time': 0.002}))\n"
+        "sim.pre_step.append(lambda s: None)\n"
+        "try:\n"
+        "    sim.run()\n"
+        "except CaseError as err:\n"
+        "    print('refused', parallel.rank(), err)\n"
+        "    sys.exit(2)\n")
+    done = mpirun(2, str(script))
+    assert done.returncode != 0
+    assert done.stdout.count("refused") == 2 and "pre_step" in done.stdout
