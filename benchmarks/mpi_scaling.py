@@ -27,29 +27,12 @@ from mpsflow.parallel import launcher_options
 from mpsflow.studies.bench import case_overrides
 
 WORKER = r"""
-import json, sys, time
+import json, sys
 import numpy as np
 from mpi4py import MPI
-from mpsflow import Simulation, load_case, parallel
-name, overrides = json.loads(sys.argv[1])
-warmup, steps = int(sys.argv[2]), int(sys.argv[3])
-case = load_case(name, {**overrides, "time.end_time": (warmup + steps) * overrides["time.dt"]})
-sim = Simulation(case)
-marks, times, iters, halo = {}, [], [], []
-def clock(s, stats):
-    now = time.perf_counter()
-    if stats.step == warmup:
-        marks["t"] = now
-        marks["phases"] = dict(s.stepper.timings)
-        marks["builds"] = s.stepper.pressure_solver.multigrid.builds
-    elif stats.step > warmup:
-        times.append(now - marks.setdefault("last", marks["t"]))
-        marks["last"] = now
-        iters.append(stats.ppe_iterations)
-        st = s.stepper
-        halo.append((getattr(st, "last_halo_bytes", 0), getattr(st, "last_ghosts", 0),
-                     getattr(st, "last_messages", 0)))
-sim.callbacks.append(clock)
+from mpsflow.studies.bench import timed_simulation
+sim, case, clock = timed_simulation(sys.argv)
+times, iters, marks = clock.times, clock.iterations, clock.marks
 summary = sim.run()
 comm = MPI.COMM_WORLD
 if comm.Get_size() > 1:

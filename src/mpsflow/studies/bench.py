@@ -68,28 +68,50 @@ def case_overrides(size: str) -> tuple[str, dict]:
                   "scheme.compressibility": BENCH_COMPRESSIBILITY}
 
 
+class StepClock:
+    """A Simulation callback for the benchmark workers: the wall time of every step after
+    ``warmup`` steps, their PPE iterations, and at the warm-up's end the CPU time, the phase
+    timers and the preconditioner build count (``marks``)."""
+
+    def __init__(self, warmup: int):
+        self.warmup = warmup
+        self.times: list[float] = []
+        self.iterations: list[int] = []
+        self.marks: dict = {}
+
+    def __call__(self, sim, stats) -> None:
+        now = time.perf_counter()
+        if stats.step == self.warmup:
+            self.marks.update(t=now, cpu=time.process_time(),
+                              phases=dict(sim.stepper.timings),
+                              builds=sim.stepper.pressure_solver.multigrid.builds)
+        elif stats.step > self.warmup:
+            self.times.append(now - self.marks.setdefault("last", self.marks["t"]))
+            self.marks["last"] = now
+            self.iterations.append(stats.ppe_iterations)
+
+
+def timed_simulation(argv: list[str]):
+    """A worker's run from its arguments (the case as JSON [name, overrides], warm-up and
+    timed steps): (simulation, case, clock), the clock attached, the run not started."""
+    from .. import Simulation, load_case
+
+    name, overrides = json.loads(argv[1])
+    warmup, steps = int(argv[2]), int(argv[3])
+    case = load_case(name, {**overrides,
+                            "time.end_time": (warmup + steps) * overrides["time.dt"]})
+    sim = Simulation(case)
+    clock = StepClock(warmup)
+    sim.callbacks.append(clock)
+    return sim, case, clock
+
+
 _WORKER = r"""
 import json, resource, sys, time
 import numpy as np
-from mpsflow import Simulation, load_case
-name, overrides = json.loads(sys.argv[1])
-warmup, steps = int(sys.argv[2]), int(sys.argv[3])
-case = load_case(name, {**overrides, "time.end_time": (warmup + steps) * overrides["time.dt"]})
-sim = Simulation(case)
-times, iters = [], []
-marks = {}
-def clock(s, stats):
-    now = time.perf_counter()
-    if stats.step == warmup:
-        marks["t"] = now
-        marks["cpu"] = time.process_time()
-        marks["phases"] = dict(s.stepper.timings)
-        marks["builds"] = s.stepper.pressure_solver.multigrid.builds
-    elif stats.step > warmup:
-        times.append(now - marks.setdefault("last", marks["t"]))
-        marks["last"] = now
-        iters.append(stats.ppe_iterations)
-sim.callbacks.append(clock)
+from mpsflow.studies.bench import timed_simulation
+sim, case, clock = timed_simulation(sys.argv)
+times, iters, marks = clock.times, clock.iterations, clock.marks
 sim.run()
 cpu = time.process_time() - marks["cpu"]  # all threads of the process, from step `warmup` on
 total = sum(times)
