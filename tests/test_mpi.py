@@ -187,6 +187,13 @@ def test_bad_input_on_two_ranks_is_one_line_and_exit_2(tmp_path):
     unknown = mpsflow(2, "run", "dam-break", "--set", "solver.mpi_method=lu")
     assert unknown.returncode == 2
     assert len([ln for ln in unknown.stderr.splitlines() if ln.startswith("mpsflow:")]) == 1
+    # many-case commands run their cases in worker processes, not over ranks
+    sweep = mpsflow(2, "sweep", "dam-break", "--grid", "time.dt=0.001,0.0005",
+                    "--out", str(tmp_path / "sweep"))
+    assert sweep.returncode == 2
+    lines = [ln for ln in sweep.stderr.splitlines() if ln.startswith("mpsflow:")]
+    assert len(lines) == 1 and "only `mpsflow run`" in lines[0]
+    assert not (tmp_path / "sweep").exists()
 
 
 # PETSc is not on PyPI as a wheel: CI has none, and the test below runs only where petsc4py

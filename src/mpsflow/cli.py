@@ -734,8 +734,23 @@ def import_(
                f"dim = {result.dim}, l0 = {result.spacing} m ({how}), dt = {result.dt} s")
 
 
+# Commands that start many cases in worker processes (Dask) or time subprocesses: under an
+# MPI launcher every rank would run all of them, and the workers would inherit the launcher's
+# environment without being ranks.
+NOT_UNDER_MPI = ("sweep", "study", "fit", "compare", "validate", "bench", "docs")
+
+
 def main() -> None:
     """Entry point of the ``mpsflow`` command (usage errors exit 2, as click does)."""
+    from .parallel import launched_size
+
+    command = next((a for a in sys.argv[1:] if not a.startswith("-")), None)
+    if launched_size() > 1 and command in NOT_UNDER_MPI:
+        if _speaks():
+            typer.echo(f"mpsflow: error: `mpsflow {command}` does not run over MPI ranks (only "
+                       "`mpsflow run` does): start it without mpiexec; its cases run in "
+                       "worker processes (--workers, --scheduler)", err=True)
+        sys.exit(EXIT_BAD_INPUT)
     try:
         app()
     except MPSFlowError as err:  # every expected error is handled in the commands already
