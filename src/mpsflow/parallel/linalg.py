@@ -6,8 +6,9 @@ and the ranks solve the global system together:
 
 ``cg-block-amg`` (built in, needs only mpi4py): conjugate gradients over the global vector,
 preconditioned by block Jacobi, each rank's block (its owned rows and columns) approximated by
-one V-cycle of classical algebraic multigrid (PyAMG's Ruge-Stuben, the family of the one-process
-solver). A symmetric V-cycle on each block keeps the preconditioner symmetric positive
+one V-cycle of the one-process solver's classical-AMG hierarchy
+(:class:`~mpsflow.pressure.multigrid.Hierarchy`: Ruge-Stuben levels from PyAMG, compiled
+cycle). A symmetric V-cycle on each block keeps the preconditioner symmetric positive
 definite, so CG applies. The preconditioner weakens as ranks are added (the blocks ignore the
 couplings across cuts): the iteration count grows with the number of slabs.
 
