@@ -21,10 +21,8 @@ import numpy as np
 
 import mpsflow.simulation as simulation
 from mpsflow import load_case
+from mpsflow.particles import FIELDS
 from mpsflow.studies.bench import case_overrides
-
-FIELDS = ("position", "velocity", "kind", "ids", "pressure", "pressure_raw",
-          "number_density", "surface", "body")
 
 
 def _spread(v: np.ndarray, dim: int) -> np.ndarray:

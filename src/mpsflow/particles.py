@@ -15,6 +15,10 @@ FLUID = 0
 WALL = 1  # in the PPE, never moved
 DUMMY = 2  # completes the number density of walls only
 
+# Every per-particle array of Particles, in field order (copies, reorderings, MPI transfers).
+FIELDS = ("position", "velocity", "kind", "ids", "pressure", "pressure_raw", "number_density",
+          "surface", "body")
+
 
 @dataclass
 class Particles:
@@ -53,6 +57,4 @@ class Particles:
         return int(np.count_nonzero(self.kind == kind))
 
     def copy(self) -> "Particles":
-        return Particles(**{k: getattr(self, k).copy() for k in
-                            ("position", "velocity", "kind", "ids", "pressure", "pressure_raw",
-                             "number_density", "surface", "body")})
+        return Particles(**{k: getattr(self, k).copy() for k in FIELDS})

@@ -35,7 +35,8 @@ import numpy as np
 from .. import operators as ops
 from ..errors import SimulationError
 from ..instruments import COUNT_RADIUS, fluid_neighbour_count
-from ..neighbors import VerletNeighbors
+from ..neighbors import VerletNeighbors, build_neighbor_list
+from ..particles import FIELDS as PARTICLE_ARRAYS
 from ..particles import FLUID, WALL
 from ..pressure import SOURCE_TERMS, SURFACE_DETECTORS, SourceContext, SurfaceContext
 from ..pressure import assemble_ppe
@@ -174,9 +175,7 @@ class DistributedStepper:
         if self.rank == 0:
             p = self.particles
             n, dim = p.position.shape
-            fields = {name: getattr(p, name) for name in
-                      ("position", "velocity", "kind", "ids", "pressure", "pressure_raw",
-                       "number_density", "surface", "body")}
+            fields = {name: getattr(p, name) for name in PARTICLE_ARRAYS}
             moving = np.full(n, -1, dtype=np.int16)
             reference = np.zeros((n, dim))
             for b, body in enumerate(self.moving):
@@ -569,8 +568,8 @@ class DistributedStepper:
                        for ids in wanted]
         position, surface, counters = self.comm.scatter(replies, root=0)
         kind = local["kind"]
-        nl = self._collective(lambda: VerletNeighbors(
-            d.largest_radius, NEIGHBOUR_SKIN * d.spacing).update(position))
+        radius = d.largest_radius + NEIGHBOUR_SKIN * d.spacing
+        nl = self._collective(lambda: build_neighbor_list(position, radius))
         reached = self._reached(halo, position, kind, surface, nl, d.re_laplacian)
         system = assemble_ppe(position, kind, surface, nl.indptr, nl.indices, d.re_laplacian,
                               d.n0_laplacian, d.lam, case.physics.density,
