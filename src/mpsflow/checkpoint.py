@@ -124,6 +124,8 @@ def restore(sim, data: dict) -> None:
         st.restore_preconditioner(*data["multigrid"])
     if data.get("partition") is not None and hasattr(st, "restore_partition"):
         st.restore_partition(data["partition"])
+    if hasattr(st, "restored"):  # a GPU stepper puts the restored state on the device
+        st.restored()
     sim.set_aggregates(data["aggregates"])
 
 

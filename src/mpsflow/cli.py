@@ -138,6 +138,9 @@ def run(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar or summary"),
     force: bool = typer.Option(False, "--force", "-f",
                                help="overwrite a non-empty output directory"),
+    device: Optional[str] = typer.Option(None, "--device", "-d", metavar="cpu|gpu",
+                                         help="run the step on the CPU or on one NVIDIA GPU "
+                                         "(the case's device key; default: the case's, cpu)"),
 ) -> None:
     """Run a case and write frames, diagnostics, a summary and figures to the output directory."""
     from .config import load_case
@@ -146,6 +149,10 @@ def run(
     notes: list[str] = []
     try:
         overrides = _overrides(set_ or [])
+        if device is not None:
+            if device not in ("cpu", "gpu"):
+                raise CaseError(f"--device {device}: unknown device (available: cpu, gpu)")
+            overrides["device"] = device
         if resume is not None:
             if case is not None or out is not None or preset is not None:
                 raise CaseError("--resume DIR takes no CASE, no --out and no --preset")
@@ -198,9 +205,10 @@ def run(
         typer.echo(
             f"{summary['steps']} steps, {summary['n_fluid']} fluid / {summary['n_wall']} wall / "
             f"{summary['n_dummy']} dummy particles, {summary['wall_time_s']:.2f} s{resumed} "
-            f"({summary['particle_steps_per_s']:.3g} particle-steps/s, {summary['threads']} "
-            f"thread(s): {summary['threads_reason']}"
-            f"{', %d MPI ranks' % summary['mpi_ranks'] if summary['mpi_ranks'] > 1 else ''}); "
+            f"({summary['particle_steps_per_s']:.3g} particle-steps/s, "
+            f"{_thread_words(summary)}"
+            f"{', %d MPI ranks' % summary['mpi_ranks'] if summary['mpi_ranks'] > 1 else ''}"
+            f"{_gpu_words(summary)}); "
             f"raw P < 0 share: mean {100 * summary['neg_frac_mean']:.1f} %, "
             f"final {100 * summary['neg_frac_final']:.1f} %")
         if summary["fluid_outside_domain_max"]:
@@ -209,6 +217,20 @@ def run(
                        "open side); they stay in the run as free particles. n_outside in "
                        "diagnostics.csv counts them per step (README: 'Splash and the domain')")
         typer.echo(f"outputs in {target}")
+
+
+def _thread_words(summary: dict) -> str:
+    if summary.get("device") == "gpu":
+        return ""
+    return f"{summary['threads']} thread(s): {summary['threads_reason']}"
+
+
+def _gpu_words(summary: dict) -> str:
+    if summary.get("device") != "gpu":
+        return ""
+    where = ("in numba's CUDA simulator (a test mode: no speed meaning)"
+             if summary.get("gpu_simulated") else "on the GPU")
+    return f"step {where}, {summary['gpu_bytes_per_particle']:.0f} B/particle on it"
 
 
 def _sweep_progress(total: int, enabled: bool):
@@ -490,6 +512,9 @@ def bench(
     repeat: int = typer.Option(1, "--repeat", metavar="N",
                                help="with --compare-mpsbasic: run each side N times, "
                                "alternating, and keep its fastest run"),
+    device: str = typer.Option("cpu", "--device", "-d", metavar="cpu|gpu",
+                               help="gpu: also time each size with the step on the GPU, "
+                               "after its CPU rows (needs an NVIDIA GPU)"),
 ) -> None:
     """Time the solver per size and thread count; writes bench.json and bench.md."""
     from .studies.bench import DEFAULT_COMPARE_SIZES, DEFAULT_SIZES, run_bench, run_compare
@@ -514,6 +539,18 @@ def bench(
     if comparing and thread_list != [1]:
         # the MPS-Basic build is serial (no OpenMP), so only one thread compares like with like
         _fail("--compare-mpsbasic: times 1 thread only (--threads 1)", EXIT_BAD_INPUT)
+    if device not in ("cpu", "gpu"):
+        _fail(f"--device {device}: unknown device (available: cpu, gpu)", EXIT_BAD_INPUT)
+    if device == "gpu":
+        from .gpu import simulated, why_no_gpu
+
+        reason = why_no_gpu()
+        if reason is None and simulated():
+            reason = "numba's CUDA simulator (NUMBA_ENABLE_CUDASIM) is for tests: it times nothing"
+        if reason is not None:
+            _fail(f"--device gpu: {reason}", EXIT_BAD_INPUT)
+        if comparing:
+            _fail("--device gpu and --compare-mpsbasic: one at a time", EXIT_BAD_INPUT)
     if comparing and not compare_mpsbasic.exists():
         _fail(f"--compare-mpsbasic: {compare_mpsbasic}: no such file or directory",
               EXIT_BAD_INPUT)
@@ -537,7 +574,8 @@ def bench(
         except CaseError as err:  # not MPS-Basic, its build failed, or a case it lacks
             _fail(f"--compare-mpsbasic: {err}", EXIT_BAD_INPUT)
     else:
-        run_bench(out, size_list, thread_list, warmup=warmup, steps=steps, progress=show)
+        run_bench(out, size_list, thread_list, warmup=warmup, steps=steps, progress=show,
+                  device=device)
     typer.echo((out / "bench.md").read_text())
 
 

@@ -459,6 +459,10 @@ class DerivedConstants:
 class CaseConfig(_Section):
     name: str = Field("case", min_length=1, max_length=200)
     dim: Literal[2, 3] = 2
+    device: Literal["cpu", "gpu"] = Field(
+        "cpu", description="where the step runs: the CPU (Numba threads) or one NVIDIA GPU "
+        "(numba-cuda; pip install 'mpsflow[gpu]'); the GPU step has the strategies listed in "
+        "mpsflow.gpu and says which option it lacks")
     geometry: GeometrySettings = Field(default_factory=lambda: GeometrySettings(
         bodies=legacy_geometry_bodies({"kind": "dam-break"}, 2, 0.025)))
     particles: ParticleSettings = Field(default_factory=ParticleSettings)
@@ -828,7 +832,7 @@ def parse_assignment(text: str) -> tuple[str, Any]:
     return key, value
 
 
-_SECTIONS = {name for name in CaseConfig.model_fields if name not in ("name", "dim")}
+_SECTIONS = {name for name in CaseConfig.model_fields if name not in ("name", "dim", "device")}
 # ``re`` stands for the three radii at once, in --set as in a sweep's --grid.
 RADIUS_KEYS = ("radii.number_density", "radii.gradient", "radii.laplacian")
 

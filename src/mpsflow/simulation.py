@@ -199,7 +199,15 @@ class Simulation:
         self.geometry = build_geometry(case, bodies)
         self.particles: Particles = self.geometry.particles
         moving = self._moving_bodies(motions or {})
-        if self.comm is None:
+        if case.device == "gpu":
+            if self.comm is not None:
+                raise CaseError("device = 'gpu' runs in one process: a GPU run over MPI "
+                                "ranks is not built; run it without the MPI launcher")
+            from .gpu.stepper import GpuStepper
+
+            self.stepper = GpuStepper(case, self.particles, moving)
+            self.threads, self.threads_reason = 1, "the step runs on the GPU"
+        elif self.comm is None:
             self.stepper = Stepper(case, self.particles, moving)
             self.threads, self.threads_reason = choose_threads(self.particles.n)
         else:
@@ -358,6 +366,9 @@ class Simulation:
         finished changes nothing and returns the summary it wrote (see :attr:`finished`).
         Over MPI, rank 0 runs the loop and returns the summary; the other ranks take the
         steps it asks for and return an empty dict."""
+        if self.pre_step and self.case.device == "gpu":
+            raise CaseError("pre_step hooks change the host copy of the particles only: they "
+                            "do not run with device = 'gpu' (callbacks do, after each step)")
         if self.comm is None:
             return self._run()
         if self.pre_step:  # every rank runs the same script: every rank refuses alike
@@ -539,6 +550,10 @@ class Simulation:
             "threads": self.threads,
             "threads_reason": self.threads_reason,
             "mpi_ranks": 1 if self.comm is None else self.comm.Get_size(),
+            "device": self.case.device,
+            **({} if self.case.device != "gpu" else {
+                "gpu_simulated": self.stepper.simulated,
+                "gpu_bytes_per_particle": self.stepper.device_bytes() / max(p.n, 1)}),
             **({} if self.comm is None else {
                 "mpi_decompositions": self.stepper.decompositions,
                 "mpi_neighbour_builds_rank0": self.stepper.local_builds,

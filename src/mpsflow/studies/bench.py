@@ -84,11 +84,17 @@ class StepClock:
         if stats.step == self.warmup:
             self.marks.update(t=now, cpu=time.process_time(),
                               phases=dict(sim.stepper.timings),
-                              builds=sim.stepper.pressure_solver.multigrid.builds)
+                              builds=hierarchy_builds(sim))
         elif stats.step > self.warmup:
             self.times.append(now - self.marks.setdefault("last", self.marks["t"]))
             self.marks["last"] = now
             self.iterations.append(stats.ppe_iterations)
+
+
+def hierarchy_builds(sim) -> int:
+    """Multigrid hierarchies built so far (0 for the GPU step: its CG is Jacobi-preconditioned)."""
+    multigrid = sim.stepper.pressure_solver.multigrid
+    return multigrid.builds if multigrid is not None else 0
 
 
 def timed_simulation(argv: list[str]):
@@ -109,7 +115,7 @@ def timed_simulation(argv: list[str]):
 _WORKER = r"""
 import json, resource, sys, time
 import numpy as np
-from mpsflow.studies.bench import timed_simulation
+from mpsflow.studies.bench import hierarchy_builds, timed_simulation
 sim, case, clock = timed_simulation(sys.argv)
 times, iters, marks = clock.times, clock.iterations, clock.marks
 sim.run()
@@ -125,8 +131,10 @@ print(json.dumps({"particles": sim.particles.n, "fluid": sim.particles.count(0),
                   "particle_steps_per_s": sim.particles.n * len(times) / total,
                   "peak_rss_mb": peak_kb / 1024,
                   "ppe_iterations": float(np.mean(iters)), "threads": sim.threads,
-                  "hierarchy_builds": sim.stepper.pressure_solver.multigrid.builds
-                  - marks["builds"], "steps": len(times),
+                  "hierarchy_builds": hierarchy_builds(sim) - marks["builds"],
+                  "steps": len(times), "device": case.device,
+                  "device_bytes_per_particle": (sim.stepper.device_bytes() / sim.particles.n
+                                                if case.device == "gpu" else None),
                   "share_neighbours": phases["neighbors"] / total,
                   "share_ppe_assembly": phases["ppe_assembly"] / total,
                   "share_ppe_solve": phases["ppe_solve"] / total,
@@ -136,11 +144,13 @@ print(json.dumps({"particles": sim.particles.n, "fluid": sim.particles.count(0),
 
 
 def run_one(size: str, threads: int, warmup: int, steps: int, timeout: float,
-            case: tuple[str, dict] | None = None) -> dict:
+            case: tuple[str, dict] | None = None, device: str = "cpu") -> dict:
     """One worker process: ``size`` names the row; ``case`` (name, overrides) defaults to the
-    benchmark case of that size."""
+    benchmark case of that size; ``device`` "gpu" runs its step on the GPU."""
     env = dict(os.environ, MPSFLOW_THREADS=str(threads), NUMBA_NUM_THREADS=str(max(threads, 1)))
     case = case if case is not None else case_overrides(size)
+    if device == "gpu":
+        case = (case[0], {**case[1], "device": "gpu"})
     proc = subprocess.run([sys.executable, "-c", _WORKER, json.dumps(case),
                            str(warmup), str(steps)], capture_output=True, text=True, env=env,
                           timeout=timeout)
@@ -148,7 +158,7 @@ def run_one(size: str, threads: int, warmup: int, steps: int, timeout: float,
         tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
         return {"size": size, "threads": threads, "error": tail}
     row = json.loads(proc.stdout.strip().splitlines()[-1])
-    row.update(size=size, threads=threads)
+    row.update(size=size, threads=threads if device == "cpu" else "GPU")
     return row
 
 
@@ -201,15 +211,20 @@ def run_baselines(sizes: list[str], threads: list[int], warmup: int, steps: int,
 
 
 def run_bench(out: Path, sizes: list[str], threads: list[int], warmup: int = 3,
-              steps: int = 20, timeout: float = 3600.0, progress=None) -> list[dict]:
+              steps: int = 20, timeout: float = 3600.0, progress=None,
+              device: str = "cpu") -> list[dict]:
+    """Each size on each thread count; with ``device`` "gpu", each size on the GPU too, after
+    its CPU rows (the same case on both paths of one machine, in one run)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     baselines = run_baselines(sizes, threads, warmup, steps, timeout)
     rows = []
     for size in sizes:
-        for t in threads:
-            rows.append(run_one(size, t, warmup, steps, timeout))
-            add_particle_bytes(rows[-1:], baselines)
+        runs = [(t, "cpu") for t in threads] + ([(1, "gpu")] if device == "gpu" else [])
+        for t, where in runs:
+            rows.append(run_one(size, t, warmup, steps, timeout, device=where))
+            if where == "cpu":
+                add_particle_bytes(rows[-1:], baselines)
             if progress:
                 progress(rows[-1])
             (out / "bench.json").write_text(json.dumps(rows, indent=2) + "\n")
@@ -227,11 +242,13 @@ def _bench_lines(rows: list[dict]) -> list[str]:
             lines.append(f"| {r['size']} | | {r['threads']} | failed: {r['error']} |")
             continue
         per_particle = r.get("bytes_per_particle")
+        on_device = r.get("device_bytes_per_particle")
         lines.append("| " + " | ".join([
             r["size"], str(r.get("dim", 2)), str(r["threads"]), str(r["particles"]),
             f"{r['ms_per_step']:.2f}", f"{r.get('ms_per_step_median', r['ms_per_step']):.2f}",
             f"{r['particle_steps_per_s']:.3g}", f"{r['peak_rss_mb']:.0f}",
-            "–" if per_particle is None else f"{per_particle:.0f}",
+            (f"device: {on_device:.0f}" if on_device is not None else
+             "–" if per_particle is None else f"{per_particle:.0f}"),
             f"{r['ppe_iterations']:.1f}",
             f"{r.get('hierarchy_builds', '')}/{r.get('steps', '')}",
             *[f"{100 * r[k]:.0f} %" for k in ("share_neighbours", "share_ppe_assembly",
@@ -250,6 +267,9 @@ def _bench_lines(rows: list[dict]) -> list[str]:
               "baseline's peak, below which what is not the particles' (the spread of the "
               "interpreter's own peak, allocator pages, arrays sized by the tank) is a large "
               f"part of it. Baselines: {base_text or 'none'}."]
+    if any(r.get("threads") == "GPU" for r in rows):
+        lines[-1] += (" Threads GPU: the step on the GPU (mpsflow.gpu); its bytes/particle "
+                      "are those of the arrays it holds on the device.")
     return lines
 
 
