@@ -110,7 +110,16 @@ def test_device_neighbour_lists_equal_the_cpu_lists(checks):
 
 
 def test_gpu_resume_is_bit_identical(checks):
+    # with the multigrid hierarchy built before the stop and rebuilt from its stored matrix
     assert checks["resume"]["identical"]
+    assert checks["resume"]["hierarchy_builds"] == [1, 1]
+
+
+def test_multigrid_needs_fewer_iterations_than_jacobi(checks):
+    _agrees(checks["jacobi"], 3)
+    amg = [row["gpu_iterations"] for row in checks["dam_break"]["steps"][:3]]
+    jacobi = [row["gpu_iterations"] for row in checks["jacobi"]["steps"]]
+    assert max(amg) < min(jacobi)
 
 
 @no_gpu_here

@@ -50,6 +50,13 @@ def write_checkpoint(sim, path: Path | None = None) -> Path:
         if partition is not None:  # an MPI run's decomposition (resumed on as many ranks)
             for key, value in partition.items():
                 f.create_dataset(f"mpi/{key}", data=value)
+        matrix = (st.preconditioner_matrix() if hasattr(st, "preconditioner_matrix")
+                  else None)
+        if matrix is not None:  # a GPU run's hierarchy: the matrix it was built from
+            for key, value in zip(("indptr", "indices", "data"), matrix[:3]):
+                f.create_dataset(f"stepper/gpu_amg/{key}", data=value)
+            for key, value in matrix[3].items():
+                f.attrs[f"gpu_amg_{key}"] = value
         source = st.preconditioner_source()
         if source is not None:  # what rebuilds the multigrid hierarchy on resume
             position, surface, counters = source
@@ -82,6 +89,12 @@ def read_checkpoint(path: Path) -> dict:
                                for name in (f["motion"] if "motion" in f else [])}}
             data["partition"] = ({key: f[f"mpi/{key}"][()] for key in f["mpi"]}
                                  if "mpi" in f else None)
+            data["gpu_amg"] = None
+            if "stepper/gpu_amg" in f:
+                data["gpu_amg"] = (
+                    *(f[f"stepper/gpu_amg/{key}"][()] for key in ("indptr", "indices", "data")),
+                    {k[len("gpu_amg_"):]: int(v) for k, v in f.attrs.items()
+                     if k.startswith("gpu_amg_")})
             if "stepper/multigrid_position" in f:
                 data["multigrid"] = (
                     f["stepper/multigrid_position"][()], f["stepper/multigrid_surface"][()],
@@ -126,6 +139,8 @@ def restore(sim, data: dict) -> None:
         st.restore_partition(data["partition"])
     if hasattr(st, "restored"):  # a GPU stepper puts the restored state on the device
         st.restored()
+        if data.get("gpu_amg") is not None:
+            st.restore_preconditioner_matrix(*data["gpu_amg"])
     sim.set_aggregates(data["aggregates"])
 
 

@@ -273,6 +273,10 @@ class SolverSettings(_Section):
     reuse_steps: Annotated[int, Field(ge=1)] = Field(
         100, description="cg-amg: most steps one multigrid hierarchy is reused (1: rebuilt "
         "every step); it is rebuilt earlier once the iteration count has drifted")
+    gpu_method: Literal["cg-amg", "cg-jacobi"] = Field(
+        "cg-amg", description="the PPE solver of the GPU step (device = 'gpu'): CG with one "
+        "V-cycle of classical AMG (built on the host by PyAMG, applied on the device, reused "
+        "as cg-amg's hierarchy is), or with the diagonal")
     mpi_method: Literal["cg-block-amg", "petsc-gamg", "petsc-hypre"] = Field(
         "cg-block-amg", description="the PPE solver on several MPI ranks: CG with block-Jacobi "
         "AMG (built in), or PETSc's CG with GAMG or hypre BoomerAMG (needs petsc4py)")

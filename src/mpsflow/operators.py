@@ -9,6 +9,7 @@ and applies its own radius ``re``. Particle kinds follow :mod:`mpsflow.particles
 from __future__ import annotations
 
 import functools
+import math
 import types
 
 import numba as nb
@@ -283,20 +284,47 @@ def small_inverse(m, out):
     return det
 
 
+@nb.njit(cache=True, inline="always")
+def minimum_pressure_at(pos, pressure, kind, indptr, indices, re2, i):
+    """P-hat_i = min(P_i, min_j P_j) over non-dummy neighbours within re (Koshizuka 1998);
+    ``re2`` = re^2. Shared with the GPU step (mpsflow.gpu.kernels compiles it for the device)."""
+    lo = pressure[i]
+    for m in range(indptr[i], indptr[i + 1]):
+        j = indices[m]
+        if kind[j] != DUMMY and pressure[j] < lo and squared_distance(pos, i, j) < re2:
+            lo = pressure[j]
+    return lo
+
+
+@nb.njit(cache=True, inline="always")
+def add_pair_gradient_at(pos, pressure, ref_i, reference, kind, indptr, indices, re, coef,
+                         symmetric, out, i):
+    """out[i] += coef sum_j c_ij (r_j - r_i) w_ij / r_ij^2 over i's non-dummy neighbours, with
+    c_ij = P_j - ref_i, plus P_i - reference[j] when ``symmetric`` (the CMPS pair term).
+    Shared with the GPU step."""
+    d = pos.shape[1]
+    for m in range(indptr[i], indptr[i + 1]):
+        j = indices[m]
+        if kind[j] == DUMMY:
+            continue
+        r2 = squared_distance(pos, i, j)
+        w = weight(math.sqrt(r2), re)
+        if w == 0.0:
+            continue
+        c = pressure[j] - ref_i
+        if symmetric:
+            c += pressure[i] - reference[j]
+        f = coef * c * w / r2
+        for k in range(d):
+            out[i, k] += f * (pos[j, k] - pos[i, k])
+
+
 @kernel
 def minimum_neighbour_pressure(pos, pressure, kind, indptr, indices, re, out):
     """P-hat_i = min(P_i, min_j P_j) over non-dummy neighbours within re (Koshizuka 1998)."""
-    n, d = pos.shape
+    n = pos.shape[0]
     for i in nb.prange(n):
-        lo = pressure[i]
-        for m in range(indptr[i], indptr[i + 1]):
-            j = indices[m]
-            if kind[j] == DUMMY:
-                continue
-            r2 = squared_distance(pos, i, j)
-            if r2 < re * re and pressure[j] < lo:
-                lo = pressure[j]
-        out[i] = lo
+        out[i] = minimum_pressure_at(pos, pressure, kind, indptr, indices, re * re, i)
 
 
 @kernel
@@ -316,26 +344,9 @@ def _pair_pressure_gradient(pos, pressure, reference, kind, indptr, indices, re,
             continue
         ref_i = reference[i]
         if own_minimum:
-            ref_i = pressure[i]
-            for m in range(indptr[i], indptr[i + 1]):
-                j = indices[m]
-                if kind[j] != DUMMY and pressure[j] < ref_i \
-                        and squared_distance(pos, i, j) < re2:
-                    ref_i = pressure[j]
-        for m in range(indptr[i], indptr[i + 1]):
-            j = indices[m]
-            if kind[j] == DUMMY:
-                continue
-            r2 = squared_distance(pos, i, j)
-            w = weight(np.sqrt(r2), re)
-            if w == 0.0:
-                continue
-            c = pressure[j] - ref_i
-            if symmetric:
-                c += pressure[i] - reference[j]
-            f = coef * c * w / r2
-            for k in range(d):
-                out[i, k] += f * (pos[j, k] - pos[i, k])
+            ref_i = minimum_pressure_at(pos, pressure, kind, indptr, indices, re2, i)
+        add_pair_gradient_at(pos, pressure, ref_i, reference, kind, indptr, indices, re, coef,
+                             symmetric, out, i)
 
 
 @kernel

@@ -129,8 +129,10 @@ def gradients_3d(result_of_compare) -> dict:
                         gpu.nbr_ptr, gpu.nbr, d.re_gradient, d.n0_gradient,
                         name == "corrected", gpu.acc)
         else:
-            gpu._launch(K.pair_pressure_gradient, gpu.n, gpu.pos, gpu.pressure_raw, gpu.kind,
-                        gpu.nbr_ptr, gpu.nbr, d.re_gradient, d.n0_gradient,
+            reference = gpu.cuda.to_device(np.zeros(gpu.n)) if name == "symmetric" \
+                else gpu.pressure_raw
+            gpu._launch(K.pair_pressure_gradient, gpu.n, gpu.pos, gpu.pressure_raw, reference,
+                        gpu.kind, gpu.nbr_ptr, gpu.nbr, d.re_gradient, d.n0_gradient,
                         name == "minimum-pressure", name == "symmetric", gpu.acc)
         got = gpu.acc.copy_to_host()
         scale = max(float(np.abs(expected).max()), 1e-30)
@@ -160,7 +162,9 @@ def resume(steps: int) -> dict:
     a, b = straight.particles, resumed.particles
     return {"steps": steps, "resumed_at": steps // 2,
             "identical": bool(all(np.array_equal(getattr(a, f), getattr(b, f))
-                                  for f in ("position", "velocity", "pressure_raw")))}
+                                  for f in ("position", "velocity", "pressure_raw"))),
+            "hierarchy_builds": [straight.summary["ppe_hierarchy_builds"],
+                                 resumed.summary["ppe_hierarchy_builds"]]}
 
 
 def main() -> None:
@@ -171,10 +175,15 @@ def main() -> None:
         "dam_break_3d": lambda: compare(*DAM_BREAK_3D, steps_3d, keep=steppers_3d),
         "gradients_3d": lambda: gradients_3d(steppers_3d),
         # The other strategies of the GPU step: the textbook preset (standard gradient,
-        # kappa > 0) and Tanaka-Masunaga (divergence source, neighbour-count surface).
+        # kappa > 0) with the Jacobi-preconditioned CG, and Tanaka-Masunaga (divergence
+        # source, neighbour-count surface).
         "textbook": lambda: compare("dam-break", {**DAM_BREAK[1], "scheme.preset": "textbook",
-                                                  "scheme.gradient": "standard"}, 3,
+                                                  "scheme.gradient": "standard",
+                                                  "solver.gpu_method": "cg-jacobi"}, 3,
                                     MANY_THREADS),
+        # The dam break with the Jacobi-preconditioned CG, for the multigrid's iteration counts.
+        "jacobi": lambda: compare(DAM_BREAK[0], {**DAM_BREAK[1],
+                                                 "solver.gpu_method": "cg-jacobi"}, 3),
         "tanaka_masunaga": lambda: compare("dam-break", {
             **DAM_BREAK[1], "scheme.source_term": "tanaka-masunaga", "scheme.relaxation": 0.01,
             "scheme.compressibility": 0.45e-9, "scheme.surface_detection": "neighbour-count",

@@ -3,13 +3,15 @@
 Each kernel is the device twin of a CPU kernel of :mod:`mpsflow.operators` or
 :mod:`mpsflow.pressure` (named in its docstring) and applies the same formula in the same
 order of operations, so the two paths agree to round-off. The formulas they share are not
-written twice: the weight function (the paper's eq. 4) and the squared distance are compiled
-for the device from the very Python functions that the CPU kernels are compiled from. What
-differs is the order of the neighbour sums (cell order here, index order on the CPU).
+written twice (:func:`device_twin`): the weight function (the paper's eq. 4), the squared
+distance, the 2x2/3x3 inverse, P-hat, the pair sum of the pressure gradients and the size of a
+PPE row are compiled for the device from the very Python functions that the CPU kernels are
+compiled from. What differs is the order of the neighbour sums (cell order here, index order on
+the CPU).
 
 Every kernel is a grid-stride loop (``for i in range(cuda.grid(1), n, cuda.gridsize(1))``),
 so that any launch size covers all particles: the stepper launches a full grid on a GPU and a
-single small block in numba's CUDA simulator, whose cost is per thread. Reductions are in two
+single thread in numba's CUDA simulator, whose cost is per thread. Reductions are in two
 stages: each thread of a kernel sums its own elements in a fixed order into ``partials[slot,
 thread]``, then one block folds them to one sum per thread (:func:`fold_partials`) and one
 thread adds those (:func:`sum_folded`); no stage needs block synchronisation. With the particles
@@ -23,19 +25,38 @@ Verlet list with a skin, as on the CPU.
 from __future__ import annotations
 
 import math
+import types
 
 from numba import cuda, float64
 
 from .. import operators as ops
+from ..pressure import assembly
 
 FLUID, WALL, DUMMY = ops.FLUID, ops.WALL, ops.DUMMY
 MAX_THREADS = 128  # threads per block on a GPU
 SCAN_CHUNK = 512  # entries one thread scans serially in the prefix sums
 
+
+
+def device_twin(cpu_function, **twins):
+    """A device function compiled from the Python source of a compiled CPU helper of
+    mpsflow.operators, its calls to other shared helpers bound to their device twins: one
+    definition of each formula for both paths."""
+    f = cpu_function.py_func
+    scope = dict(f.__globals__)
+    scope.update(twins)
+    fn = types.FunctionType(f.__code__, scope, f.__name__, f.__defaults__, f.__closure__)
+    return cuda.jit(device=True)(fn)
+
+
 # The shared formulas: the CPU's own Python functions, compiled for the device.
-squared_distance = cuda.jit(device=True)(ops.squared_distance.py_func)
-weight = cuda.jit(device=True)(ops.weight.py_func)
-small_inverse = cuda.jit(device=True)(ops.small_inverse.py_func)
+squared_distance = device_twin(ops.squared_distance)
+weight = device_twin(ops.weight)
+small_inverse = device_twin(ops.small_inverse)
+minimum_pressure_at = device_twin(ops.minimum_pressure_at, squared_distance=squared_distance)
+add_pair_gradient_at = device_twin(ops.add_pair_gradient_at,
+                                   squared_distance=squared_distance, weight=weight)
+row_entries_at = device_twin(assembly.row_entries_at, squared_distance=squared_distance)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -449,22 +470,13 @@ def reach_spread(pos, kind, ptr, nbr, re2, reached, changed):
 @cuda.jit
 def ppe_row_counts(pos, surface, row_of, particle, ptr, nbr, re2, reached, counts,
                    unconnected):
-    """assembly._row_counts: the entries of each row (diagonal and inner neighbours with a
-    non-zero weight); counts the inner rows without a path to a Dirichlet particle."""
+    """assembly._row_counts (the same per-particle function): the entries of each row;
+    counts the inner rows without a path to a Dirichlet particle."""
     for r in range(cuda.grid(1), particle.shape[0], cuda.gridsize(1)):
         i = particle[r]
-        c = 1
-        if surface[i] == 0:
-            if not reached[i]:
-                cuda.atomic.add(unconnected, 0, 1)
-            for m in range(ptr[i], ptr[i + 1]):
-                j = nbr[m]
-                if row_of[j] < 0 or surface[j] != 0:
-                    continue
-                r2 = squared_distance(pos, i, j)
-                if r2 > 0.0 and r2 < re2:
-                    c += 1
-        counts[r] = c
+        if surface[i] == 0 and not reached[i]:
+            cuda.atomic.add(unconnected, 0, 1)
+        counts[r] = row_entries_at(pos, surface, row_of, ptr, nbr, re2, i)
 
 
 @cuda.jit
@@ -599,11 +611,12 @@ def pressure_from_solution(x, row_of, surface, clamp, pressure_raw, pressure):
 # ---------------------------------------------------------------------------------------------
 
 @cuda.jit
-def pair_pressure_gradient(pos, pressure, kind, ptr, nbr, re, n0, own_minimum, symmetric,
-                           out):
-    """operators._pair_pressure_gradient: d/n0 sum_j c_ij r_ij w_ij / r_ij^2 over non-dummy
-    neighbours of fluid particles, c_ij = P_j - P_ref,i; P_ref,i = P_i (eq. 6), P-hat_i with
-    ``own_minimum`` (Koshizuka et al. 1998), or c_ij = P_j + P_i with ``symmetric``."""
+def pair_pressure_gradient(pos, pressure, reference, kind, ptr, nbr, re, n0, own_minimum,
+                           symmetric, out):
+    """operators._pair_pressure_gradient, from the same per-particle functions: d/n0 sum_j
+    c_ij r_ij w_ij / r_ij^2 over non-dummy neighbours of fluid particles, c_ij = P_j - P_ref,i
+    (+ P_i - reference_j with ``symmetric``); P_ref,i = reference_i, or P-hat_i with
+    ``own_minimum`` (Koshizuka et al. 1998)."""
     n, d = pos.shape
     coef = d / n0
     re2 = re * re
@@ -612,29 +625,11 @@ def pair_pressure_gradient(pos, pressure, kind, ptr, nbr, re, n0, own_minimum, s
             out[i, k] = 0.0
         if kind[i] != FLUID:
             continue
-        ref_i = pressure[i]
-        if symmetric:
-            ref_i = 0.0
-        elif own_minimum:
-            for m in range(ptr[i], ptr[i + 1]):
-                j = nbr[m]
-                if kind[j] != DUMMY and pressure[j] < ref_i \
-                        and squared_distance(pos, i, j) < re2:
-                    ref_i = pressure[j]
-        for m in range(ptr[i], ptr[i + 1]):
-            j = nbr[m]
-            if kind[j] == DUMMY:
-                continue
-            r2 = squared_distance(pos, i, j)
-            w = weight(math.sqrt(r2), re)
-            if w == 0.0:
-                continue
-            c = pressure[j] - ref_i
-            if symmetric:
-                c += pressure[i]
-            f = coef * c * w / r2
-            for k in range(d):
-                out[i, k] += f * (pos[j, k] - pos[i, k])
+        ref_i = reference[i]
+        if own_minimum:
+            ref_i = minimum_pressure_at(pos, pressure, kind, ptr, nbr, re2, i)
+        add_pair_gradient_at(pos, pressure, ref_i, reference, kind, ptr, nbr, re, coef,
+                             symmetric, out, i)
 
 
 def _corrected_gradient_kernel(dim: int):
@@ -657,11 +652,7 @@ def _corrected_gradient_kernel(dim: int):
                 continue
             ref_i = pressure[i]
             if own_minimum:
-                for m in range(ptr[i], ptr[i + 1]):
-                    j = nbr[m]
-                    if kind[j] != DUMMY and pressure[j] < ref_i \
-                            and squared_distance(pos, i, j) < re2:
-                        ref_i = pressure[j]
+                ref_i = minimum_pressure_at(pos, pressure, kind, ptr, nbr, re2, i)
             for a in range(dim):
                 raw[a] = 0.0
                 for b in range(dim):
@@ -724,3 +715,73 @@ def fluid_neighbour_count(pos, kind, ptr, nbr, re2, out):
                 if kind[j] == FLUID and squared_distance(pos, i, j) < re2:
                     c += 1
         out[i] = c
+
+
+# ---------------------------------------------------------------------------------------------
+# The multigrid preconditioner's cycle (gpu/multigrid.py): damped Jacobi, transfers, coarse
+# ---------------------------------------------------------------------------------------------
+
+@cuda.jit
+def jacobi_start(b, inv_diag, omega, x):
+    """x = omega D^-1 b: one damped-Jacobi sweep from x = 0."""
+    for k in range(cuda.grid(1), b.shape[0], cuda.gridsize(1)):
+        x[k] = omega * inv_diag[k] * b[k]
+
+
+@cuda.jit
+def jacobi_sweep(a_ptr, a_col, a_val, b, x, inv_diag, omega, out):
+    """out = x + omega D^-1 (b - A x) (out is not x: every row reads the old x)."""
+    for r in range(cuda.grid(1), b.shape[0], cuda.gridsize(1)):
+        s = 0.0
+        for m in range(a_ptr[r], a_ptr[r + 1]):
+            s += a_val[m] * x[a_col[m]]
+        out[r] = x[r] + omega * inv_diag[r] * (b[r] - s)
+
+
+@cuda.jit
+def residual(a_ptr, a_col, a_val, b, x, out):
+    """out = b - A x."""
+    for r in range(cuda.grid(1), b.shape[0], cuda.gridsize(1)):
+        s = 0.0
+        for m in range(a_ptr[r], a_ptr[r + 1]):
+            s += a_val[m] * x[a_col[m]]
+        out[r] = b[r] - s
+
+
+@cuda.jit
+def spmv(a_ptr, a_col, a_val, x, y):
+    """y = A x (restriction by R = P^T)."""
+    for r in range(cuda.grid(1), y.shape[0], cuda.gridsize(1)):
+        s = 0.0
+        for m in range(a_ptr[r], a_ptr[r + 1]):
+            s += a_val[m] * x[a_col[m]]
+        y[r] = s
+
+
+@cuda.jit
+def spmv_add(a_ptr, a_col, a_val, x, y):
+    """y += A x (prolongation of the coarse correction by P)."""
+    for r in range(cuda.grid(1), y.shape[0], cuda.gridsize(1)):
+        s = 0.0
+        for m in range(a_ptr[r], a_ptr[r + 1]):
+            s += a_val[m] * x[a_col[m]]
+        y[r] += s
+
+
+@cuda.jit
+def dense_matvec(matrix, b, x):
+    """x = M b: the coarsest level's solve with its explicit inverse (a few dozen rows)."""
+    for r in range(cuda.grid(1), x.shape[0], cuda.gridsize(1)):
+        s = 0.0
+        for c in range(b.shape[0]):
+            s += matrix[r, c] * b[c]
+        x[r] = s
+
+
+@cuda.jit
+def dot_partials(u, v, partials):
+    """Per-thread sums of u.v into partials[0]."""
+    s = 0.0
+    for k in range(cuda.grid(1), u.shape[0], cuda.gridsize(1)):
+        s += u[k] * v[k]
+    partials[0, cuda.grid(1)] = s

@@ -3,7 +3,8 @@ particle state on the device.
 
 The stages are those of step.py (its module docstring), each a kernel of
 :mod:`mpsflow.gpu.kernels`; the PPE is assembled in CSR on the device and solved there by CG
-preconditioned with its diagonal (Jacobi). The fields that the run's diagnostics, instruments
+preconditioned with algebraic multigrid (:mod:`mpsflow.gpu.multigrid`) or its diagonal
+(``solver.gpu_method``). The fields that the run's diagnostics, instruments
 and frames read (positions, velocities, pressures, n*, surface flags and the fluid-neighbour
 counts of the front) are copied to the host particle arrays after every step; everything the
 next step reads stays on the device. The checkpoint and resume of a GPU run use those host
@@ -58,8 +59,12 @@ class _DeviceNeighbours:
         return self._host.update(pos)
 
 
-class _NoMultigrid:
-    multigrid = None
+class _Solver:
+    """What the run's summary and the benchmark read of a stepper's solver: ``multigrid``,
+    the reuse policy with its build count (None for Jacobi)."""
+
+    def __init__(self, policy):
+        self.multigrid = policy
 
 
 class GpuStepper:
@@ -86,7 +91,13 @@ class GpuStepper:
         self.n, self.dim = n, dim
         self.gravity = np.ascontiguousarray(case.physics.gravity_vector(dim))
         self.neighbors = _DeviceNeighbours(self, d.largest_radius, NEIGHBOUR_SKIN * d.spacing)
-        self.pressure_solver = _NoMultigrid()
+        from .multigrid import ReusePolicy
+
+        self.policy = (ReusePolicy(case.solver.reuse_steps)
+                       if case.solver.gpu_method == "cg-amg" else None)
+        self.pressure_solver = _Solver(self.policy)
+        self.hierarchy = None
+        self._hierarchy_matrix = None
         self.source_mode = {"standard": K.SOURCE_STANDARD,
                             "tanaka-masunaga": K.SOURCE_TANAKA_MASUNAGA}[scheme.source_term]
         self.surface_mode = {"number-density": K.SURFACE_NUMBER_DENSITY,
@@ -95,6 +106,7 @@ class GpuStepper:
         self.own_minimum = scheme.gradient in ("minimum-pressure", "corrected")
         self.symmetric = scheme.gradient == "symmetric"
         self.corrected = None  # GC: the kernel of this dimension
+        self.zero = None  # the symmetric gradient's reference
         if scheme.gradient in ("corrected", "corrected-difference"):
             self.corrected = K.corrected_gradient_2d if dim == 2 else K.corrected_gradient_3d
         self.needs_start_density = scheme.source_term == "tanaka-masunaga"
@@ -126,6 +138,8 @@ class GpuStepper:
         self.d_n_start = cuda.device_array(n if self.needs_start_density else 1)
         self.divergence = cuda.device_array(n if self.needs_start_density else 1)
         self.d_fluid_counts = cuda.device_array(n, dtype=np.int32)
+        if self.symmetric:
+            self.zero = dev(np.zeros(n))
         row_of, particle = solved_rows(p.kind)
         self.row_of, self.row_particle = dev(row_of), dev(particle)
         self.nrow = int(particle.shape[0])
@@ -168,7 +182,7 @@ class GpuStepper:
         self.a_col = cuda.device_array(0, dtype=np.int32)
         self.a_val = cuda.device_array(0)
         self.cg = {name: cuda.device_array(max(m, 1)) for name in
-                   ("x", "b", "r", "z", "p", "q", "inv_diag")}
+                   ("x", "x0", "b", "r", "z", "p", "q", "inv_diag")}
         # Launch sizes: a full grid on a GPU; in numba's simulator, whose cost is per thread
         # (its threads are Python threads), one thread that strides over the particles, twice
         # as fast as a block of 16. Reductions use at most reduce_blocks blocks, so that their
@@ -231,6 +245,8 @@ class GpuStepper:
         arrays = [v for v in vars(self).values() if on_device(v)]
         arrays += list(self.cg.values()) + list(self._scan_sums.values())
         arrays += [index for index, _ in self._bodies]
+        if self.hierarchy is not None:
+            arrays += list(self.hierarchy.arrays())
         return int(sum(a.size * a.dtype.itemsize for a in arrays))
 
     # --- neighbours ----------------------------------------------------------------------
@@ -311,7 +327,7 @@ class GpuStepper:
             self.neighbors.builds = builds
 
     def preconditioner_source(self):
-        return None  # Jacobi: nothing to rebuild on resume
+        return None  # the GPU hierarchy is rebuilt from its matrix (preconditioner_matrix)
 
     def restore_preconditioner(self, position, surface, counters) -> None:
         pass
@@ -388,16 +404,13 @@ class GpuStepper:
                      g["inv_diag"], g["b"], g["x"])
         return nnz
 
-    def _solve(self) -> tuple[int, float]:
-        """Jacobi-preconditioned CG on the device, stopped at ||r|| <= rtol ||b|| (as the CPU
-        solvers); the true residual is checked after, as solvers._checked does."""
+    def _pcg(self, hierarchy, most: int) -> int:
+        """CG from the start vector in x, stopped at ||r|| <= rtol ||b|| (as the CPU solvers),
+        preconditioned with the diagonal (``hierarchy`` None) or one V-cycle; returns the
+        iterations, or -1 if ``most`` did not reach the tolerance or CG broke down."""
         K, m = self.K, self.nrow
-        solver = self.case.solver
-        rtol, most = solver.rtol, solver.max_iterations
-        g = self.cg
-        P = self.partials
-        if m == 0:
-            return 0, 0.0
+        g, P = self.cg, self.partials
+        rtol = self.case.solver.rtol
         self._reduce(K.spmv_dot, m, self.a_ptr, self.a_col, self.a_val, g["x"], g["q"], P)
         nb = self._reduce(K.cg_start, m, g["b"], g["q"], g["inv_diag"], g["r"], g["z"], g["p"],
                           P)
@@ -406,38 +419,107 @@ class GpuStepper:
             raise PressureSolveError("PPE right-hand side is not finite")
         if bb == 0.0:
             self._launch(K.fill, m, g["x"], 0.0)
-            return 0, 0.0
+            return 0
+        if hierarchy is not None:  # z = M r (the kernels above computed D^-1 r)
+            rz = self._precondition(hierarchy)
+            self._launch(K.copy_values, m, g["z"], g["p"])
         target = rtol * np.sqrt(bb)
         iterations = 0
-        failed = False
         while np.sqrt(rr) > target:
             if iterations >= most:
-                failed = True
-                break
+                return -1
             self._reduce(K.spmv_dot, m, self.a_ptr, self.a_col, self.a_val, g["p"], g["q"], P)
             pq = self._sums(1, nb)[0]
             if not pq > 0.0:  # breakdown: not positive definite, or non-finite
-                failed = True
-                break
-            alpha = rz / pq
-            self._reduce(K.cg_update, m, alpha, g["x"], g["r"], g["p"], g["q"], g["inv_diag"],
-                         g["z"], P)
+                return -1
+            self._reduce(K.cg_update, m, rz / pq, g["x"], g["r"], g["p"], g["q"],
+                         g["inv_diag"], g["z"], P)
             rz_new, rr = self._sums(2, nb)[:2]
             iterations += 1
             if np.sqrt(rr) <= target:
                 break
+            if hierarchy is not None:
+                rz_new = self._precondition(hierarchy)
             self._launch(K.cg_direction, m, rz_new / rz, g["z"], g["p"])
             rz = rz_new
+        return iterations
+
+    def _precondition(self, hierarchy) -> float:
+        """z = M r by one V-cycle; returns r.z."""
+        K, g = self.K, self.cg
+        hierarchy.apply((self.a_ptr, self.a_col, self.a_val, g["inv_diag"]), g["r"], g["z"])
+        nb = self._reduce(K.dot_partials, self.nrow, g["r"], g["z"], self.partials)
+        return float(self._sums(1, nb)[0])
+
+    def _build_hierarchy(self, matrix=None) -> None:
+        """A multigrid hierarchy from this step's matrix (fetched from the device), or from
+        ``matrix`` (indptr, indices, data) on resume."""
+        import scipy.sparse as sp
+
+        from .multigrid import DeviceHierarchy
+
+        m = self.nrow
+        if matrix is None:
+            indptr = self.a_ptr.copy_to_host()
+            nnz = int(indptr[-1])
+            matrix = (indptr, self.a_col[:nnz].copy_to_host(), self.a_val[:nnz].copy_to_host())
+        self.hierarchy = None  # free the old one first
+        self.hierarchy = DeviceHierarchy(self, sp.csr_matrix(
+            (matrix[2], matrix[1], matrix[0]), shape=(m, m)))
+        self._hierarchy_matrix = matrix
+
+    def _solve(self) -> tuple[int, float]:
+        """The PPE solve: CG preconditioned as solver.gpu_method says, the hierarchy reused by
+        the CPU path's rules; the true residual is checked after, as solvers._checked does."""
+        K, m = self.K, self.nrow
+        solver = self.case.solver
+        rtol, most = solver.rtol, solver.max_iterations
+        g, P = self.cg, self.partials
+        if m == 0:
+            return 0, 0.0
+        if self.policy is None:
+            iterations = self._pcg(None, most)
+        else:
+            policy = self.policy
+            iterations = -1
+            if not policy.due(self.hierarchy, m):
+                self._launch(K.copy_values, m, g["x"], g["x0"])
+                iterations = self._pcg(self.hierarchy, policy.limit(most))
+                if iterations >= 0:
+                    policy.reused(iterations)
+                else:  # a stale hierarchy: start again from x0 with a fresh one
+                    self._launch(K.copy_values, m, g["x0"], g["x"])
+            if iterations < 0:
+                try:
+                    self._build_hierarchy()
+                except np.linalg.LinAlgError as err:
+                    raise PressureSolveError(f"PPE solve (gpu cg-amg): multigrid set-up "
+                                             f"failed ({err})") from None
+                iterations = self._pcg(self.hierarchy, most)
+                if iterations >= 0:
+                    policy.built(iterations)
         self._reduce(K.spmv_dot, m, self.a_ptr, self.a_col, self.a_val, g["x"], g["q"], P)
-        self._reduce(K.residual_partials, m, g["b"], g["q"], P)
+        nb = self._reduce(K.residual_partials, m, g["b"], g["q"], P)
         true_rr, norm2 = self._sums(2, nb)[:2]
-        residual = float(np.sqrt(true_rr / norm2))
-        if failed or not np.isfinite(residual) or residual > 10.0 * rtol:
+        residual = float(np.sqrt(true_rr / norm2)) if norm2 > 0.0 else float(np.sqrt(true_rr))
+        if iterations < 0 or not np.isfinite(residual) or residual > 10.0 * rtol:
             raise PressureSolveError(
-                f"PPE solve (gpu cg-jacobi) did not converge: relative residual "
-                f"{residual:.3e} after {iterations} iterations (solver.rtol = {rtol:g}, "
-                f"solver.max_iterations = {most})")
-        return iterations, residual
+                f"PPE solve (gpu {solver.gpu_method}) did not converge: relative residual "
+                f"{residual:.3e} (solver.rtol = {rtol:g}, solver.max_iterations = {most})")
+        return max(iterations, 0), residual
+
+    def preconditioner_matrix(self):
+        """(indptr, indices, data, policy counters) of the matrix the current hierarchy was
+        built from, or None: what a checkpoint needs to rebuild it exactly."""
+        if self.policy is None or self.hierarchy is None:
+            return None
+        return (*self._hierarchy_matrix, self.policy.counters())
+
+    def restore_preconditioner_matrix(self, indptr, indices, data, counters) -> None:
+        if self.policy is None:
+            return
+        self._build_hierarchy((indptr, indices, data))
+        self.policy.adopt(counters)
 
     # --- the step ------------------------------------------------------------------------
 
@@ -517,8 +599,10 @@ class GpuStepper:
             self._launch(self.corrected, n, self.pos, self.pressure, self.kind, self.nbr_ptr,
                          self.nbr, d.re_gradient, d.n0_gradient, self.own_minimum, self.acc)
         else:
-            self._launch(K.pair_pressure_gradient, n, self.pos, self.pressure, self.kind,
-                         self.nbr_ptr, self.nbr, d.re_gradient, d.n0_gradient,
+            # P_ref: P_i (eq. 6), P-hat_i, or 0 for the symmetric pair term P_j + P_i
+            reference = self.zero if self.symmetric else self.pressure
+            self._launch(K.pair_pressure_gradient, n, self.pos, self.pressure, reference,
+                         self.kind, self.nbr_ptr, self.nbr, d.re_gradient, d.n0_gradient,
                          self.own_minimum, self.symmetric, self.acc)
         self._launch(K.pressure_correction, n, self.pos, self.vel, self.acc, self.kind, dt, rho)
         sync()

@@ -73,26 +73,32 @@ def solved_rows(kind):
     return row_of, particle
 
 
+@nb.njit(cache=True, inline="always")
+def row_entries_at(pos, surface, row_of, indptr, indices, re2, i):
+    """Entries of particle i's PPE row: the diagonal, and where i is inner, one per inner
+    neighbour with a non-zero weight. Shared with the GPU step (mpsflow.gpu.kernels)."""
+    c = 1
+    if surface[i] == 0:
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            if row_of[j] < 0 or surface[j] != 0:
+                continue
+            # The same test as _fill_rows: a pair counts only where its weight is non-zero
+            # (coincident particles and pairs at r = re get w = 0 and no matrix entry),
+            # i.e. where 0 < r^2 < re^2.
+            r2 = squared_distance(pos, i, j)
+            if r2 > 0.0 and r2 < re2:
+                c += 1
+    return c
+
+
 @kernel
 def _row_counts(pos, surface, row_of, particle, indptr, indices, re):
     nrow = particle.shape[0]
     re2 = re * re
     counts = np.zeros(nrow, dtype=np.int32)
     for r in nb.prange(nrow):
-        i = particle[r]
-        c = 1
-        if surface[i] == 0:
-            for m in range(indptr[i], indptr[i + 1]):
-                j = indices[m]
-                if row_of[j] < 0 or surface[j] != 0:
-                    continue
-                # The same test as _fill_rows: a pair counts only where its weight is non-zero
-                # (coincident particles and pairs at r = re get w = 0 and no matrix entry),
-                # i.e. where 0 < r^2 < re^2.
-                r2 = squared_distance(pos, i, j)
-                if r2 > 0.0 and r2 < re2:
-                    c += 1
-        counts[r] = c
+        counts[r] = row_entries_at(pos, surface, row_of, indptr, indices, re2, particle[r])
     return counts
 
 
