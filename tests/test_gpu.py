@@ -115,6 +115,22 @@ def test_gpu_resume_is_bit_identical(checks):
     assert checks["resume"]["hierarchy_builds"] == [1, 1]
 
 
+def test_outputs_of_a_gpu_run_match_the_cpu_run(checks):
+    """diagnostics.csv and instruments.csv from the device-side statistics (the host arrays
+    refreshed at frames only) against a CPU run, and unchanged when a callback makes the run
+    refresh them every step."""
+    result = checks["outputs"]
+    assert result["gpu_host_every_step"] is False
+    assert result["gpu_callback_host_every_step"] is True
+    for kind in ("diagnostics", "instruments"):
+        table = result[kind]
+        assert table["rows"][0] == table["rows"][1] == 11, kind
+        assert table["nan_equal"], kind
+        assert table["largest_difference"] <= 1e-5, (kind, table["largest_difference"])
+        assert table["callback_identical"], kind
+    assert result["final_position"] <= 1e-6
+
+
 def test_multigrid_needs_fewer_iterations_than_jacobi(checks):
     _agrees(checks["jacobi"], 3)
     amg = [row["gpu_iterations"] for row in checks["dam_break"]["steps"][:3]]

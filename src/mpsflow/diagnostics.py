@@ -58,11 +58,15 @@ def fluid_summary(pos, vel, kind, pressure_raw, surface):
     return count, front, pmin, pmax, neg, neg_inner, inner, np.sqrt(umax2), walls, neg_walls
 
 
-def diagnostics_row(particles, stats, dt: float, spacing: float) -> tuple:
-    """One row of diagnostics.csv, in :data:`COLUMNS` order."""
-    count, front, pmin, pmax, neg, neg_inner, inner, umax, walls, neg_walls = fluid_summary(
-        particles.position, particles.velocity, particles.kind, particles.pressure_raw,
-        particles.surface)
+def diagnostics_row(particles, stats, dt: float, spacing: float,
+                    summary: tuple | None = None) -> tuple:
+    """One row of diagnostics.csv, in :data:`COLUMNS` order; ``summary`` is
+    :func:`fluid_summary`'s result if already computed (the GPU step reduces it on the
+    device)."""
+    if summary is None:
+        summary = fluid_summary(particles.position, particles.velocity, particles.kind,
+                                particles.pressure_raw, particles.surface)
+    count, front, pmin, pmax, neg, neg_inner, inner, umax, walls, neg_walls = summary
     frac = neg / count if count else 0.0
     frac_inner = neg_inner / inner if inner else 0.0
     # The paper does not say whether its Table 3 counts wall particles too (issue 14).

@@ -139,6 +139,12 @@ class Instruments:
                      else StepCSV(Path(directory) / "instruments.csv", self.columns))
         self.last: dict[str, float] = {}
 
+    @property
+    def reads_particles(self) -> bool:
+        """Whether a reading needs the particle arrays themselves (probes, gauges, wall
+        forces), beyond the totals a GPU step reduces on the device."""
+        return bool(self.cfg.pressure_probes or self.cfg.height_gauges or self.cfg.wall_forces)
+
     def open(self, sim, resume_step: int | None = None) -> None:
         if self._csv is not None:
             self._csv.open(sim, resume_step)
@@ -153,21 +159,30 @@ class Instruments:
 
     def record(self, sim) -> dict[str, float]:
         p = sim.particles
-        counted = getattr(sim.stepper, "fluid_counts", None)  # counted by the MPI ranks
-        if counted is not None and sim.stepper.fluid_counts_step == sim.step_index:
-            self.counts[:] = counted
-        else:
-            nl = sim.stepper.neighbors.update(p.position)
-            fluid_neighbour_count(p.position, p.kind, nl.indptr, nl.indices,
-                                  COUNT_RADIUS * self.l0, self.counts)
-        n_fluid, front, u2, height = fluid_totals(p.position, p.velocity, p.kind, self.counts,
-                                                  self.cfg.min_neighbours)
+        st = sim.stepper
         rho = self.case.physics.density
         mass = rho * self.l0 ** self.dim
+        device = (hasattr(st, "fluid_totals") and not st.host_every_step
+                  and st._counting)
+        if device:  # the GPU step's totals, reduced on the device
+            n_fluid, front, u2, height, g_dot_r = st.fluid_totals()
+        else:
+            counted = getattr(st, "fluid_counts", None)  # counted by the MPI ranks or GPU
+            if counted is not None and st.fluid_counts_step == sim.step_index:
+                self.counts[:] = counted
+            else:
+                nl = st.neighbors.update(p.position)
+                fluid_neighbour_count(p.position, p.kind, nl.indptr, nl.indices,
+                                      COUNT_RADIUS * self.l0, self.counts)
+            n_fluid, front, u2, height = fluid_totals(p.position, p.velocity, p.kind,
+                                                      self.counts, self.cfg.min_neighbours)
         potential = mass * self.gravity_magnitude * height
         if self.gravity_tilted:  # -m g . r summed over the fluid
-            fluid = p.position[p.kind == 0]
-            potential = -mass * float(fluid.sum(axis=0) @ self.gravity)
+            if device:
+                potential = -mass * g_dot_r
+            else:
+                fluid = p.position[p.kind == 0]
+                potential = -mass * float(fluid.sum(axis=0) @ self.gravity)
         row = {"time": sim.time, "step": sim.step_index, "front_x_clean": float(front),
                "n_fluid": int(n_fluid), "volume": float(n_fluid * self.l0 ** self.dim),
                "kinetic_energy": float(0.5 * mass * u2),

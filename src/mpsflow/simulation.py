@@ -343,7 +343,14 @@ class Simulation:
         SIGINT and SIGTERM do; a callback may call it too)."""
         self._stop_reason = reason
 
+    def _sync_host(self) -> None:
+        """Bring the host particle arrays up to date (a GPU step keeps its state on the
+        device between the steps that need them on the host)."""
+        if hasattr(self.stepper, "sync_host") and not self.stepper.host_every_step:
+            self.stepper.sync_host()
+
     def _write_frame(self) -> None:
+        self._sync_host()
         for w in self.writers:
             w.frame(self)
 
@@ -352,6 +359,7 @@ class Simulation:
             return None
         from .checkpoint import write_checkpoint
 
+        self._sync_host()
         for w in (self.diagnostics, self.instruments):
             if w is not None:
                 w.flush()
@@ -413,6 +421,13 @@ class Simulation:
                 for w in [*self.writers, self.diagnostics, self.instruments]:
                     w.open(self, resume_step) if resume_step is not None else w.open(self)
                     stack.callback(w.close, self)
+            if hasattr(self.stepper, "watch"):  # the GPU step's device-side statistics
+                lo, hi = self.domain
+                self.stepper.watch(lo, hi, case.instruments.min_neighbours)
+                self.stepper.host_every_step = bool(
+                    self.callbacks or self.instruments.reads_particles
+                    or not self.stepper._counting)
+                self.stepper._statistics()
             if resume_step is None:
                 if out is not None:
                     self._write_frame()
@@ -453,6 +468,7 @@ class Simulation:
                         if out is not None else
                         f"stopped by {self._stop_reason} after step {self.step_index}")
             segment = _time.perf_counter() - self._segment_start
+            self._sync_host()
             if out is not None:
                 self.checkpoint()
         self.summary = self._summary(segment)
@@ -466,6 +482,9 @@ class Simulation:
     def _save_backup(self) -> None:
         """Copy the mutable state into preallocated buffers (the last good state)."""
         p, st = self.particles, self.stepper
+        if hasattr(st, "save_backup"):  # kept on the device
+            st.save_backup()
+            return
         if self._backup is None:
             self._backup = {"position": p.position.copy(), "velocity": p.velocity.copy(),
                             "pressure": p.pressure.copy(), "pressure_raw": p.pressure_raw.copy(),
@@ -477,6 +496,9 @@ class Simulation:
 
     def _restore_backup(self) -> None:
         p, st = self.particles, self.stepper
+        if hasattr(st, "restore_backup"):
+            st.restore_backup()
+            return
         for name, buf in self._backup.items():
             np.copyto(getattr(p, name), buf)
         st.step_index, st.time = self._backup_step
@@ -485,8 +507,18 @@ class Simulation:
         """Stop on a Courant number above the case's limit; count particles out of the domain."""
         p, case = self.particles, self.case
         lo, hi = self.domain
-        fastest, speed, outside = _speed_and_outside(p.position, p.velocity, p.kind,
-                                                     np.asarray(lo, float), np.asarray(hi, float))
+        device = hasattr(self.stepper, "speed_and_outside")
+        if device:  # the GPU step's statistics; the host copy only for the message
+            speed, outside = self.stepper.speed_and_outside()
+            fastest = 0 if p.count(FLUID) else -1
+            if speed * case.time.dt / case.particles.spacing > case.time.courant_limit:
+                self._sync_host()
+                fastest, speed, outside = _speed_and_outside(
+                    p.position, p.velocity, p.kind, np.asarray(lo, float),
+                    np.asarray(hi, float))
+        else:
+            fastest, speed, outside = _speed_and_outside(
+                p.position, p.velocity, p.kind, np.asarray(lo, float), np.asarray(hi, float))
         if fastest >= 0:
             courant = speed * case.time.dt / case.particles.spacing
             if courant > case.time.courant_limit:
@@ -498,8 +530,10 @@ class Simulation:
         self._outside_max = max(self._outside_max, stats.outside)
 
     def _record(self, stats: StepStats) -> None:
+        summary = (self.stepper.fluid_summary() if hasattr(self.stepper, "fluid_summary")
+                   else None)
         row = diagnostics_row(self.particles, stats, self.case.time.dt,
-                              self.case.particles.spacing)
+                              self.case.particles.spacing, summary)
         if stats.step > 0:
             self._neg_sum += row[6]
             self._iter_sum += row[7]

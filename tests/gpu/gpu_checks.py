@@ -167,6 +167,56 @@ def resume(steps: int) -> dict:
                                  resumed.summary["ppe_hierarchy_builds"]]}
 
 
+def outputs(steps: int) -> dict:
+    """diagnostics.csv and instruments.csv of a GPU run (statistics reduced on the device, host
+    arrays refreshed at frames only) against a CPU run's; and the same GPU run with a callback
+    (host arrays refreshed every step), which must not change its results."""
+    import csv
+
+    from mpsflow.simulation import Simulation
+
+    name, overrides = DAM_BREAK
+    dt = load_case(name, overrides).time.dt
+    base = {**overrides, "output.figures": False, "output.vtu": False,
+            "time.end_time": steps * dt, "output.interval": 5 * dt}
+
+    def table(path):
+        with open(path) as handle:
+            rows = list(csv.reader(handle))
+        return rows[0], np.array([[float(v) for v in row] for row in rows[1:]])
+
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        runs = {}
+        for label, device, callback in (("cpu", "cpu", False), ("gpu", "gpu", False),
+                                        ("gpu_callback", "gpu", True)):
+            sim = Simulation(load_case(name, {**base, "device": device}),
+                             output_dir=Path(tmp) / label)
+            if callback:
+                sim.callbacks.append(lambda s, stats: None)
+            sim.run()
+            runs[label] = sim
+            if device == "gpu":
+                out[f"{label}_host_every_step"] = bool(sim.stepper.host_every_step)
+        for kind in ("diagnostics", "instruments"):
+            header, cpu = table(Path(tmp) / "cpu" / f"{kind}.csv")
+            _, gpu = table(Path(tmp) / "gpu" / f"{kind}.csv")
+            _, again = table(Path(tmp) / "gpu_callback" / f"{kind}.csv")
+            scale = np.maximum(np.nanmax(np.abs(cpu), axis=0), 1e-30)
+            diff = np.nanmax(np.abs(cpu - gpu), axis=0) / scale
+            skip = {"ppe_iterations", "ppe_residual"}  # solver-specific
+            out[kind] = {"columns": header, "rows": [int(cpu.shape[0]), int(gpu.shape[0])],
+                         "largest_difference": max(float(d) for h, d in zip(header, diff)
+                                                   if h not in skip),
+                         "nan_equal": bool(np.array_equal(np.isnan(cpu), np.isnan(gpu))),
+                         "callback_identical": bool(np.array_equal(gpu, again,
+                                                                   equal_nan=True))}
+        a, b = runs["cpu"].particles, runs["gpu"].particles
+        out["final_position"] = float(np.abs(a.position - b.position).max()
+                                      / load_case(name, overrides).particles.spacing)
+    return out
+
+
 def main() -> None:
     out, steps_2d, steps_3d = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
     steppers_3d: list = []
@@ -195,6 +245,7 @@ def main() -> None:
             **DAM_BREAK[1], "scheme.gradient": "corrected-difference"}, 3),
         "neighbours": neighbour_lists,
         "resume": lambda: resume(4),
+        "outputs": lambda: outputs(10),
     }
     result, seconds = {}, {}
     for name, check in checks.items():

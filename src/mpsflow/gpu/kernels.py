@@ -785,3 +785,116 @@ def dot_partials(u, v, partials):
     for k in range(cuda.grid(1), u.shape[0], cuda.gridsize(1)):
         s += u[k] * v[k]
     partials[0, cuda.grid(1)] = s
+
+
+# ---------------------------------------------------------------------------------------------
+# Per-step statistics on the device (diagnostics.fluid_summary, the Courant check, the
+# always-recorded instruments): the host arrays need not be refreshed every step
+# ---------------------------------------------------------------------------------------------
+
+SUM, MAX, MIN = 0, 1, 2
+# Rows of the statistics, and how each is reduced.
+(STAT_FLUID, STAT_FRONT, STAT_PMIN, STAT_PMAX, STAT_NEG, STAT_NEG_INNER, STAT_INNER,
+ STAT_UMAX2, STAT_WALLS, STAT_NEG_WALLS, STAT_OUTSIDE, STAT_CLEAN_FRONT, STAT_U2, STAT_HEIGHT,
+ STAT_G_DOT_R, STAT_SURFACE, STAT_SOLVED_INNER) = range(17)
+STAT_OPS = (SUM, MAX, MIN, MAX, SUM, SUM, SUM, MAX, SUM, SUM, SUM, MAX, SUM, SUM, SUM, SUM, SUM)
+
+
+@cuda.jit
+def statistics_partials(pos, vel, kind, pressure_raw, surface, counts, min_neighbours, lower,
+                        upper, gravity, partials):
+    """Per-thread statistics of the state after a step, one row each (STAT_*): those of
+    diagnostics.fluid_summary, the fluid outside the domain box [lower, upper]
+    (simulation._speed_and_outside), and those of instruments.fluid_totals (clean front, sum of
+    |u|^2, of heights, of g.r), the surface flags and the inner PPE rows."""
+    n, d = pos.shape
+    t = cuda.grid(1)
+    acc = cuda.local.array(17, float64)
+    for k in range(17):
+        acc[k] = 0.0
+    acc[STAT_FRONT] = -math.inf
+    acc[STAT_PMIN] = math.inf
+    acc[STAT_PMAX] = -math.inf
+    acc[STAT_CLEAN_FRONT] = -math.inf
+    for i in range(t, n, cuda.gridsize(1)):
+        if kind[i] != DUMMY:
+            if surface[i] != 0:
+                acc[STAT_SURFACE] += 1.0
+            else:
+                acc[STAT_SOLVED_INNER] += 1.0
+        if kind[i] == WALL:
+            acc[STAT_WALLS] += 1.0
+            if pressure_raw[i] < 0.0:
+                acc[STAT_NEG_WALLS] += 1.0
+        if kind[i] != FLUID:
+            continue
+        acc[STAT_FLUID] += 1.0
+        x = pos[i, 0]
+        if x > acc[STAT_FRONT]:
+            acc[STAT_FRONT] = x
+        if counts[i] >= min_neighbours and x > acc[STAT_CLEAN_FRONT]:
+            acc[STAT_CLEAN_FRONT] = x
+        p = pressure_raw[i]
+        acc[STAT_PMIN] = min(acc[STAT_PMIN], p)
+        acc[STAT_PMAX] = max(acc[STAT_PMAX], p)
+        if surface[i] == 0:
+            acc[STAT_INNER] += 1.0
+            if p < 0.0:
+                acc[STAT_NEG_INNER] += 1.0
+        if p < 0.0:
+            acc[STAT_NEG] += 1.0
+        u2 = 0.0
+        out = False
+        g_dot_r = 0.0
+        for k in range(d):
+            u2 += vel[i, k] * vel[i, k]
+            if pos[i, k] < lower[k] or pos[i, k] > upper[k]:
+                out = True
+            g_dot_r += gravity[k] * pos[i, k]
+        if u2 > acc[STAT_UMAX2]:
+            acc[STAT_UMAX2] = u2
+        if out:
+            acc[STAT_OUTSIDE] += 1.0
+        acc[STAT_U2] += u2
+        acc[STAT_HEIGHT] += pos[i, d - 1]
+        acc[STAT_G_DOT_R] += g_dot_r
+    for k in range(17):
+        partials[k, t] = acc[k]
+
+
+@cuda.jit
+def fold_rows(partials, count, ops, folded):
+    """folded[k, t] = the reduction ops[k] (SUM, MAX, MIN) of partials[k, t::width]; one block
+    per row, width its threads (a fixed order)."""
+    k = cuda.blockIdx.x
+    t = cuda.threadIdx.x
+    width = cuda.blockDim.x
+    op = ops[k]
+    s = partials[k, t] if t < count else (0.0 if op == SUM else (-math.inf if op == MAX
+                                                                 else math.inf))
+    for m in range(t + width, count, width):
+        v = partials[k, m]
+        if op == SUM:
+            s += v
+        elif op == MAX:
+            s = max(s, v)
+        else:
+            s = min(s, v)
+    folded[k, t] = s
+
+
+@cuda.jit
+def finish_rows(folded, width, ops, out):
+    k = cuda.grid(1)
+    if k < folded.shape[0]:
+        op = ops[k]
+        s = folded[k, 0]
+        for t in range(1, width):
+            v = folded[k, t]
+            if op == SUM:
+                s += v
+            elif op == MAX:
+                s = max(s, v)
+            else:
+                s = min(s, v)
+        out[k] = s

@@ -4,10 +4,11 @@ particle state on the device.
 The stages are those of step.py (its module docstring), each a kernel of
 :mod:`mpsflow.gpu.kernels`; the PPE is assembled in CSR on the device and solved there by CG
 preconditioned with algebraic multigrid (:mod:`mpsflow.gpu.multigrid`) or its diagonal
-(``solver.gpu_method``). The fields that the run's diagnostics, instruments
-and frames read (positions, velocities, pressures, n*, surface flags and the fluid-neighbour
-counts of the front) are copied to the host particle arrays after every step; everything the
-next step reads stays on the device. The checkpoint and resume of a GPU run use those host
+(``solver.gpu_method``). The per-step diagnostics, the Courant check and the
+always-recorded instruments are reduced on the device (:meth:`GpuStepper.fluid_summary` and
+friends); the host particle arrays are refreshed at frames, checkpoints and errors
+(:meth:`GpuStepper.sync_host`), and after every step only where the run has something that
+reads them then (``host_every_step``: callbacks, probes, gauges, wall forces). The checkpoint and resume of a GPU run use those host
 arrays and the device Verlet list's reference positions (resume is bit-identical).
 """
 
@@ -202,7 +203,19 @@ class GpuStepper:
         self.folded = cuda.device_array((3, self.threads))
         self.reduced = cuda.device_array(3)
         self._scan_sums = {}
+        # Per-step statistics on the device (kernels.statistics_partials), so that the host
+        # arrays need refreshing only where something reads them (host_every_step, set by the
+        # run: callbacks, probes, gauges or wall forces need them every step).
+        self.host_every_step = True
+        self.stat_partials = cuda.device_array((len(K.STAT_OPS),
+                                                self.reduce_blocks * self.threads))
+        self.stat_folded = cuda.device_array((len(K.STAT_OPS), self.threads))
+        self.stat_out = cuda.device_array(len(K.STAT_OPS))
+        self.stat_ops = dev(np.array(K.STAT_OPS, dtype=np.int8))
+        self.watch(np.full(dim, -np.inf), np.full(dim, np.inf), 0)
+        self._backup = None
         self._count_fluid_neighbours()  # for the instruments' reading at step 0
+        self._statistics()
 
     # --- small helpers -------------------------------------------------------------------
 
@@ -332,6 +345,78 @@ class GpuStepper:
     def restore_preconditioner(self, position, surface, counters) -> None:
         pass
 
+    def watch(self, lower, upper, min_neighbours: int) -> None:
+        """The run's domain box (fluid outside it is counted) and the instruments' least
+        fluid-neighbour count of the clean front."""
+        self.stat_lower = self.cuda.to_device(np.asarray(lower, dtype=np.float64))
+        self.stat_upper = self.cuda.to_device(np.asarray(upper, dtype=np.float64))
+        self.min_neighbours = int(min_neighbours)
+
+    def _statistics(self) -> None:
+        K = self.K
+        count = self._reduce(K.statistics_partials, self.n, self.pos, self.vel, self.kind,
+                             self.pressure_raw, self.surface, self.d_fluid_counts,
+                             self.min_neighbours, self.stat_lower, self.stat_upper,
+                             self.d_gravity, self.stat_partials)
+        rows = len(K.STAT_OPS)
+        K.fold_rows[rows, self.threads](self.stat_partials, count, self.stat_ops,
+                                        self.stat_folded)
+        K.finish_rows[1, rows](self.stat_folded, self.threads, self.stat_ops, self.stat_out)
+        self.statistics = self.stat_out.copy_to_host()
+
+    def fluid_summary(self) -> tuple:
+        """diagnostics.fluid_summary of the state after the last step, from the device."""
+        K, v = self.K, self.statistics
+        return (int(v[K.STAT_FLUID]), float(v[K.STAT_FRONT]), float(v[K.STAT_PMIN]),
+                float(v[K.STAT_PMAX]), int(v[K.STAT_NEG]), int(v[K.STAT_NEG_INNER]),
+                int(v[K.STAT_INNER]), float(np.sqrt(v[K.STAT_UMAX2])), int(v[K.STAT_WALLS]),
+                int(v[K.STAT_NEG_WALLS]))
+
+    def speed_and_outside(self) -> tuple[float, int]:
+        """(largest fluid speed, fluid particles outside the watched box)."""
+        K, v = self.K, self.statistics
+        return float(np.sqrt(v[K.STAT_UMAX2])), int(v[K.STAT_OUTSIDE])
+
+    def fluid_totals(self) -> tuple:
+        """instruments.fluid_totals (count, clean front or NaN, sum |u|^2, sum of heights) and
+        sum of g.r over the fluid, from the device."""
+        K, v = self.K, self.statistics
+        front = float(v[K.STAT_CLEAN_FRONT])
+        return (int(v[K.STAT_FLUID]), front if np.isfinite(front) else np.nan,
+                float(v[K.STAT_U2]), float(v[K.STAT_HEIGHT]), float(v[K.STAT_G_DOT_R]))
+
+    def sync_host(self) -> None:
+        """Copy the state to the host particle arrays (frames, checkpoints, errors)."""
+        self._download()
+        if self._counting:
+            self.d_fluid_counts.copy_to_host(self.fluid_counts)
+        self.fluid_counts_step = self.step_index if self._counting else -1
+
+    def save_backup(self) -> None:
+        """Keep the state before a step on the device (Simulation._save_backup)."""
+        K, cuda = self.K, self.cuda
+        fields = [self.pos, self.vel, self.pressure, self.pressure_raw, self.density]
+        if self._backup is None:
+            self._backup = [cuda.device_array_like(a) for a in fields] + [
+                cuda.device_array_like(self.surface)]
+        for source, target in zip(fields[:2], self._backup[:2]):
+            self._launch(K.copy_rows, self.n, source, target)
+        for source, target in zip(fields[2:] + [self.surface], self._backup[2:]):
+            self._launch(K.copy_values, self.n, source, target)
+        self._backup_step = (self.step_index, self.time)
+
+    def restore_backup(self) -> None:
+        """Back to the state of save_backup, on the device and on the host."""
+        K = self.K
+        fields = [self.pos, self.vel, self.pressure, self.pressure_raw, self.density,
+                  self.surface]
+        for source, target in zip(self._backup[:2], fields[:2]):
+            self._launch(K.copy_rows, self.n, source, target)
+        for source, target in zip(self._backup[2:], fields[2:]):
+            self._launch(K.copy_values, self.n, source, target)
+        self.step_index, self.time = self._backup_step
+        self._download()
+
     def _count_fluid_neighbours(self) -> None:
         """The fluid-neighbour counts of the front and the gauges (instruments.py) at the
         current positions, from the list the next step starts with (as the CPU run's
@@ -341,8 +426,9 @@ class GpuStepper:
         self._update_neighbours()
         self._launch(self.K.fluid_neighbour_count, self.n, self.pos, self.kind, self.nbr_ptr,
                      self.nbr, self._count_radius ** 2, self.d_fluid_counts)
-        self.d_fluid_counts.copy_to_host(self.fluid_counts)
-        self.fluid_counts_step = self.step_index
+        if self.host_every_step:
+            self.d_fluid_counts.copy_to_host(self.fluid_counts)
+            self.fluid_counts_step = self.step_index
 
     def _check_finite(self, where: str) -> None:
         self._launch(self.K.fill, 1, self.bad, 0)
@@ -611,7 +697,9 @@ class GpuStepper:
         self._check_finite("after the pressure correction")
         self.step_index += 1
         self._count_fluid_neighbours()
-        self._download()
+        self._statistics()
+        if self.host_every_step:
+            self._download()
         t8 = clock()
 
         self.time = self.step_index * dt
@@ -628,7 +716,6 @@ class GpuStepper:
         stats.ppe_residual = residual
         stats.collisions = int(counters[1])
         stats.unconnected = int(counters[2])
-        surface = self.particles.surface
-        stats.n_surface = int(np.count_nonzero(surface))
-        stats.ppe_rows = int(self.nrow - np.count_nonzero(surface[self.particles.kind != 2]))
+        stats.n_surface = int(self.statistics[K.STAT_SURFACE])
+        stats.ppe_rows = int(self.statistics[K.STAT_SOLVED_INNER])
         return stats
