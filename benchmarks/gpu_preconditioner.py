@@ -7,7 +7,9 @@ there is no GPU (slowly: minutes a size at a few thousand particles):
 
 For each size of the paper's dam break (l0 in m, the benchmark's dt and kappa, see
 mpsflow.studies.bench.case_overrides) it runs the GPU step for ``--steps`` steps with
-solver.gpu_method = cg-amg and with cg-jacobi, and prints the mean iterations per step.
+solver.gpu_method = cg-amg and with cg-jacobi, and prints the mean iterations per step and
+the bytes per particle of the arrays the step holds on the device (the multigrid hierarchy
+included; counted from the arrays, so the simulator gives what a GPU would hold).
 """
 
 from __future__ import annotations
@@ -31,7 +33,8 @@ def iterations(size: str, method: str, steps: int) -> dict:
         counts.append(sim.stepper.step().ppe_iterations)
     return {"size": size, "method": method, "particles": sim.particles.n,
             "rows": sim.stepper.nrow, "iterations": counts,
-            "mean": sum(counts) / len(counts), "seconds": time.perf_counter() - start}
+            "mean": sum(counts) / len(counts), "seconds": time.perf_counter() - start,
+            "device_bytes_per_particle": sim.stepper.device_bytes() / sim.particles.n}
 
 
 def main() -> None:
@@ -44,11 +47,13 @@ def main() -> None:
         for method in ("cg-amg", "cg-jacobi"):
             rows.append(iterations(size.strip(), method, args.steps))
             print(json.dumps(rows[-1]), flush=True)
-    print("| l0 [m] | particles | PPE rows | CG iterations per step, multigrid | Jacobi |")
-    print("|---|---|---|---|---|")
+    print("| l0 [m] | particles | PPE rows | CG iterations per step: multigrid | Jacobi | "
+          "device bytes/particle: multigrid | Jacobi |")
+    print("|---|---|---|---|---|---|---|")
     for amg, jac in zip(rows[::2], rows[1::2]):
         print(f"| {amg['size']} | {amg['particles']} | {amg['rows']} | {amg['mean']:.1f} | "
-              f"{jac['mean']:.1f} |")
+              f"{jac['mean']:.1f} | {amg['device_bytes_per_particle']:.0f} | "
+              f"{jac['device_bytes_per_particle']:.0f} |")
 
 
 if __name__ == "__main__":

@@ -206,3 +206,21 @@ def test_bench_refuses_the_simulator_and_a_missing_gpu(tmp_path):
                               env=_env(simulator), capture_output=True, text=True, timeout=300)
         assert proc.returncode == 2 and words in proc.stderr, proc.stderr
         assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_every_kernel_launch_compiles_for_a_gpu(checks, tmp_path):
+    """Each kernel, with the argument types of every launch of the simulator runs above,
+    compiled to PTX for compute capability 8.0 (type inference and lowering for the real CUDA
+    target, which the simulator never does). Needs NVVM (numba-cuda[cu12], in the test
+    extras)."""
+    launches = tmp_path / "launches.json"
+    launches.write_text(json.dumps(checks["launches"]))
+    proc = subprocess.run([sys.executable, str(ROOT / "tests" / "gpu" / "ptx_check.py"),
+                           str(launches)], env=_env(False), capture_output=True, text=True,
+                          timeout=900)
+    if proc.returncode == 3:
+        pytest.skip(json.loads(proc.stdout)["error"])
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["failures"] == []
+    assert result["compiled"] == len(checks["launches"]) >= 40

@@ -218,6 +218,9 @@ def outputs(steps: int) -> dict:
 
 
 def main() -> None:
+    from mpsflow.gpu import stepper as gpu_stepper
+
+    gpu_stepper.LAUNCHED = set()  # every kernel and argument types launched, for ptx_check.py
     out, steps_2d, steps_3d = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
     steppers_3d: list = []
     checks = {
@@ -253,6 +256,7 @@ def main() -> None:
         result[name] = check()
         seconds[name] = round(time.perf_counter() - start, 1)
     result["seconds"] = seconds
+    result["launches"] = sorted(gpu_stepper.LAUNCHED)
     Path(out).write_text(json.dumps(result, indent=1))
 
 

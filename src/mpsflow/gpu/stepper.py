@@ -26,6 +26,22 @@ from ..pressure.assembly import solved_rows
 from ..step import NEIGHBOUR_SKIN, MovingBody, StepStats
 
 
+# Every (kernel, argument types) launched, when a test sets this to a set: the kernels are then
+# compiled for a real GPU from that list (tests/gpu/ptx_check.py), which the simulator never does.
+LAUNCHED: set | None = None
+
+
+def _argument_type(value) -> tuple:
+    """A launch argument's type, in words a compile for the device can rebuild."""
+    if hasattr(value, "copy_to_host"):
+        return ("array", str(value.dtype), int(value.ndim))
+    if isinstance(value, (bool, np.bool_)):
+        return ("bool",)
+    if isinstance(value, (int, np.integer)):
+        return ("int64",)
+    return ("float64",)
+
+
 class _DeviceNeighbours:
     """What the run loop and the checkpoint read of a stepper's neighbour list: the build count,
     the radii and the positions of the last build (the Verlet list itself is on the device)."""
@@ -219,14 +235,21 @@ class GpuStepper:
 
     # --- small helpers -------------------------------------------------------------------
 
+    def _launch_shape(self, kernel, grid: int, block: int, *args) -> None:
+        if LAUNCHED is not None:
+            names = {id(v): k for k, v in vars(self.K).items()}
+            LAUNCHED.add((names[id(kernel)], tuple(_argument_type(a) for a in args)))
+        kernel[grid, block](*args)
+
     def _launch(self, kernel, n, *args):
         """Launch ``kernel`` over n items (a grid-stride loop inside covers any launch size)."""
-        kernel[min(max(1, -(-n // self.threads)), self.max_blocks), self.threads](*args)
+        self._launch_shape(kernel, min(max(1, -(-n // self.threads)), self.max_blocks),
+                           self.threads, *args)
 
     def _reduce(self, kernel, n, *args) -> int:
         """Launch a kernel that writes per-thread partial sums; returns how many it wrote."""
         grid = min(max(1, -(-n // self.threads)), self.reduce_blocks)
-        kernel[grid, self.threads](*args)
+        self._launch_shape(kernel, grid, self.threads, *args)
         return grid * self.threads
 
     def _zero_counters(self):
@@ -241,13 +264,14 @@ class GpuStepper:
         if sums is None:
             sums = self._scan_sums[chunks] = self.cuda.device_array(chunks + 1, dtype=np.int64)
         self._launch(K.chunk_sums, max(chunks, 1), counts, sums)
-        K.scan_chunk_sums[1, 1](sums)
+        self._launch_shape(K.scan_chunk_sums, 1, 1, sums)
         self._launch(K.write_offsets, max(chunks, 1), counts, sums, out)
         return int(out[n:n + 1].copy_to_host()[0])
 
     def _sums(self, rows: int, count: int) -> np.ndarray:
-        self.K.fold_partials[rows, self.threads](self.partials, count, self.folded)
-        self.K.sum_folded[1, rows](self.folded, self.threads, self.reduced)
+        self._launch_shape(self.K.fold_partials, rows, self.threads, self.partials, count,
+                           self.folded)
+        self._launch_shape(self.K.sum_folded, 1, rows, self.folded, self.threads, self.reduced)
         return self.reduced.copy_to_host()
 
     def device_bytes(self) -> int:
@@ -271,8 +295,8 @@ class GpuStepper:
         if self._listed:
             count = self._reduce(K.displacement_partials, self.n, self.pos, self.reference,
                                  self.partials)
-            K.fold_max[1, self.threads](self.partials, count, self.folded)
-            K.max_folded[1, 1](self.folded, self.threads, self.reduced)
+            self._launch_shape(K.fold_max, 1, self.threads, self.partials, count, self.folded)
+            self._launch_shape(K.max_folded, 1, 1, self.folded, self.threads, self.reduced)
             moved2 = float(self.reduced[0:1].copy_to_host()[0])
             if moved2 <= (0.5 * self.neighbors.skin) ** 2:
                 return
@@ -359,9 +383,10 @@ class GpuStepper:
                              self.min_neighbours, self.stat_lower, self.stat_upper,
                              self.d_gravity, self.stat_partials)
         rows = len(K.STAT_OPS)
-        K.fold_rows[rows, self.threads](self.stat_partials, count, self.stat_ops,
-                                        self.stat_folded)
-        K.finish_rows[1, rows](self.stat_folded, self.threads, self.stat_ops, self.stat_out)
+        self._launch_shape(K.fold_rows, rows, self.threads, self.stat_partials, count,
+                           self.stat_ops, self.stat_folded)
+        self._launch_shape(K.finish_rows, 1, rows, self.stat_folded, self.threads,
+                           self.stat_ops, self.stat_out)
         self.statistics = self.stat_out.copy_to_host()
 
     def fluid_summary(self) -> tuple:
