@@ -84,6 +84,11 @@ def test_textbook_and_tanaka_masunaga_strategies_match(checks):
     _agrees(checks["tanaka_masunaga"], 3)
 
 
+def test_collision_impulses_match(checks):
+    _agrees(checks["collisions"], 2)
+    assert all(row["collisions"][0] > 0 for row in checks["collisions"]["steps"])
+
+
 def test_corrected_gradients_match(checks):
     _agrees(checks["corrected_difference"], 3)
 

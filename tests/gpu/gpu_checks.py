@@ -246,6 +246,13 @@ def main() -> None:
         # GC with P_i as reference (the 3D forms: gradients_3d).
         "corrected_difference": lambda: compare("dam-break", {
             **DAM_BREAK[1], "scheme.gradient": "corrected-difference"}, 3),
+        # The collision model with impulses (none happen in the first 100 steps above):
+        # collision_distance 0.999 l0 on a lattice perturbed by 0.01 l0. That puts pairs at
+        # the threshold: from the third step one pair's decision flips between the two paths
+        # (47 against 48 impulses, measured), so this compares two steps.
+        "collisions": lambda: compare("dam-break", {**DAM_BREAK[1],
+                                                    "particles.perturbation": 0.01,
+                                                    "scheme.collision_distance": 0.999}, 2),
         "neighbours": neighbour_lists,
         "resume": lambda: resume(4),
         "outputs": lambda: outputs(10),
