@@ -424,8 +424,11 @@ class Simulation:
             if hasattr(self.stepper, "watch"):  # the GPU step's device-side statistics
                 lo, hi = self.domain
                 self.stepper.watch(lo, hi, case.instruments.min_neighbours)
+                # a callback reads the particles unless it says it does not
+                callbacks_read = any(getattr(cb, "reads_particles", True)
+                                     for cb in self.callbacks)
                 self.stepper.host_every_step = bool(
-                    self.callbacks or self.instruments.reads_particles
+                    callbacks_read or self.instruments.reads_particles
                     or not self.stepper._counting)
                 self.stepper._statistics()
             if resume_step is None:

@@ -188,12 +188,18 @@ def outputs(steps: int) -> dict:
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         runs = {}
-        for label, device, callback in (("cpu", "cpu", False), ("gpu", "gpu", False),
-                                        ("gpu_callback", "gpu", True)):
+        class Timer:  # a callback that says it reads no particles
+            reads_particles = False
+
+            def __call__(self, sim, stats):
+                pass
+
+        for label, device, callback in (("cpu", "cpu", None), ("gpu", "gpu", Timer()),
+                                        ("gpu_callback", "gpu", lambda s, stats: None)):
             sim = Simulation(load_case(name, {**base, "device": device}),
                              output_dir=Path(tmp) / label)
-            if callback:
-                sim.callbacks.append(lambda s, stats: None)
+            if callback is not None:
+                sim.callbacks.append(callback)
             sim.run()
             runs[label] = sim
             if device == "gpu":

@@ -73,6 +73,10 @@ class StepClock:
     ``warmup`` steps, their PPE iterations, and at the warm-up's end the CPU time, the phase
     timers and the preconditioner build count (``marks``)."""
 
+    # It reads the stepper's timers and the step's statistics, not the particles: a GPU run
+    # need not copy them to the host every step for it (Simulation._run).
+    reads_particles = False
+
     def __init__(self, warmup: int):
         self.warmup = warmup
         self.times: list[float] = []
