@@ -126,21 +126,62 @@ def number_density(pos, indptr, indices, re, out):
         out[i] = s
 
 
+@nb.njit(cache=True, inline="always")
+def density_and_count_at(pos, indptr, indices, re, re2, i):
+    """(n_i by eq. 5, neighbours closer than re) of particle i. Shared with the GPU step
+    (mpsflow.gpu.kernels compiles these per-particle functions for the device)."""
+    s = 0.0
+    c = 0
+    for m in range(indptr[i], indptr[i + 1]):
+        r2 = squared_distance(pos, i, indices[m])
+        if r2 < re2:
+            c += 1
+            s += weight(math.sqrt(r2), re)
+    return s, c
+
+
+@nb.njit(cache=True, inline="always")
+def add_viscous_at(pos, vel, indptr, indices, re, coef, out, i):
+    """out[i] += coef sum_j (u_j - u_i) w_ij: eq. (7) on the velocity, coef = nu 2d/(n0 lam)."""
+    d = pos.shape[1]
+    for m in range(indptr[i], indptr[i + 1]):
+        j = indices[m]
+        w = weight(math.sqrt(squared_distance(pos, i, j)), re)
+        if w == 0.0:
+            continue
+        for k in range(d):
+            out[i, k] += coef * (vel[j, k] - vel[i, k]) * w
+
+
+@nb.njit(cache=True, inline="always")
+def collide_at(pos, vel, old, indptr, indices, distance, restitution, i):
+    """Koshizuka's collision impulses on particle i from its approaching neighbours closer than
+    ``distance`` (partners at their velocities ``old``); returns how many it took."""
+    d = pos.shape[1]
+    hits = 0
+    for m in range(indptr[i], indptr[i + 1]):
+        j = indices[m]
+        r2 = squared_distance(pos, i, j)
+        if r2 >= distance * distance or r2 == 0.0:
+            continue
+        r = math.sqrt(r2)
+        vn = 0.0
+        for k in range(d):
+            vn += (vel[i, k] - old[j, k]) * (pos[j, k] - pos[i, k]) / r
+        if vn > 0.0:
+            hits += 1
+            for k in range(d):
+                vel[i, k] -= 0.5 * (1.0 + restitution) * vn * (pos[j, k] - pos[i, k]) / r
+    return hits
+
+
 @kernel
 def number_density_and_count(pos, indptr, indices, re, density, count):
     """Eq. (5) and the number of neighbours closer than re, in one pass over the pairs."""
     n, d = pos.shape
     re2 = re * re
     for i in nb.prange(n):
-        s = 0.0
-        c = 0
-        for m in range(indptr[i], indptr[i + 1]):
-            r2 = squared_distance(pos, i, indices[m])
-            if r2 < re2:
-                c += 1
-                s += weight(np.sqrt(r2), re)
-        density[i] = s
-        count[i] = c
+        density[i], count[i] = density_and_count_at(pos, indptr, indices, re, re2, i)
 
 
 @kernel
@@ -192,14 +233,7 @@ def viscous_gravity_acceleration(pos, vel, kind, indptr, indices, re, n0, lam, n
             out[i, k] = 0.0
         if kind[i] != FLUID:
             continue
-        for m in range(indptr[i], indptr[i + 1]):
-            j = indices[m]
-            r2 = squared_distance(pos, i, j)
-            w = weight(np.sqrt(r2), re)
-            if w == 0.0:
-                continue
-            for k in range(d):
-                out[i, k] += coef * (vel[j, k] - vel[i, k]) * w
+        add_viscous_at(pos, vel, indptr, indices, re, coef, out, i)
         for k in range(d):
             out[i, k] += gravity[k]
 
@@ -234,19 +268,7 @@ def collide(pos, vel, kind, indptr, indices, distance, restitution, dt):
     for i in nb.prange(n):
         if kind[i] != FLUID:
             continue
-        for m in range(indptr[i], indptr[i + 1]):
-            j = indices[m]
-            r2 = squared_distance(pos, i, j)
-            if r2 >= distance * distance or r2 == 0.0:
-                continue
-            r = np.sqrt(r2)
-            vn = 0.0
-            for k in range(d):
-                vn += (vel[i, k] - old[j, k]) * (pos[j, k] - pos[i, k]) / r
-            if vn > 0.0:
-                hits += 1
-                for k in range(d):
-                    vel[i, k] -= 0.5 * (1.0 + restitution) * vn * (pos[j, k] - pos[i, k]) / r
+        hits += collide_at(pos, vel, old, indptr, indices, distance, restitution, i)
     for i in nb.prange(n):
         if kind[i] != FLUID:
             continue

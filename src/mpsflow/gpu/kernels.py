@@ -4,10 +4,10 @@ Each kernel is the device twin of a CPU kernel of :mod:`mpsflow.operators` or
 :mod:`mpsflow.pressure` (named in its docstring) and applies the same formula in the same
 order of operations, so the two paths agree to round-off. The formulas they share are not
 written twice (:func:`device_twin`): the weight function (the paper's eq. 4), the squared
-distance, the 2x2/3x3 inverse, P-hat, the pair sum of the pressure gradients and the size of a
-PPE row are compiled for the device from the very Python functions that the CPU kernels are
-compiled from. What differs is the order of the neighbour sums (cell order here, index order on
-the CPU).
+distance, the 2x2/3x3 inverse, n* with the neighbour count, the viscous sum, the collision
+impulses, P-hat, the pair sum of the pressure gradients and the size of a PPE row are compiled
+for the device from the very Python functions that the CPU kernels are compiled from. What
+differs is the order of the neighbour sums (cell order here, index order on the CPU).
 
 Every kernel is a grid-stride loop (``for i in range(cuda.grid(1), n, cuda.gridsize(1))``),
 so that any launch size covers all particles: the stepper launches a full grid on a GPU and a
@@ -57,6 +57,20 @@ minimum_pressure_at = device_twin(ops.minimum_pressure_at, squared_distance=squa
 add_pair_gradient_at = device_twin(ops.add_pair_gradient_at,
                                    squared_distance=squared_distance, weight=weight)
 row_entries_at = device_twin(assembly.row_entries_at, squared_distance=squared_distance)
+density_and_count_at = device_twin(ops.density_and_count_at,
+                                   squared_distance=squared_distance, weight=weight)
+add_viscous_at = device_twin(ops.add_viscous_at, squared_distance=squared_distance,
+                             weight=weight)
+collide_at = device_twin(ops.collide_at, squared_distance=squared_distance)
+
+
+@cuda.jit(device=True)
+def row_times(a_ptr, a_col, a_val, x, r):
+    """(A x)_r of a CSR matrix."""
+    s = 0.0
+    for m in range(a_ptr[r], a_ptr[r + 1]):
+        s += a_val[m] * x[a_col[m]]
+    return s
 
 
 # ---------------------------------------------------------------------------------------------
@@ -302,13 +316,7 @@ def viscous_gravity_acceleration(pos, vel, kind, ptr, nbr, re, coef, gravity, ou
             out[i, k] = 0.0
         if kind[i] != FLUID:
             continue
-        for m in range(ptr[i], ptr[i + 1]):
-            j = nbr[m]
-            w = weight(math.sqrt(squared_distance(pos, i, j)), re)
-            if w == 0.0:
-                continue
-            for k in range(d):
-                out[i, k] += coef * (vel[j, k] - vel[i, k]) * w
+        add_viscous_at(pos, vel, ptr, nbr, re, coef, out, i)
         for k in range(d):
             out[i, k] += gravity[k]
 
@@ -328,24 +336,10 @@ def explicit_move(pos, vel, acc, kind, dt):
 def collide_velocities(pos, vel, old, kind, ptr, nbr, distance, restitution, hits):
     """operators.collide, first loop: Koshizuka's collision model (mps-notes 1.5) on the
     velocities, partners at their velocities ``old`` from before the collision step."""
-    n, d = pos.shape
-    for i in range(cuda.grid(1), n, cuda.gridsize(1)):
+    for i in range(cuda.grid(1), pos.shape[0], cuda.gridsize(1)):
         if kind[i] != FLUID:
             continue
-        count = 0
-        for m in range(ptr[i], ptr[i + 1]):
-            j = nbr[m]
-            r2 = squared_distance(pos, i, j)
-            if r2 >= distance * distance or r2 == 0.0:
-                continue
-            r = math.sqrt(r2)
-            vn = 0.0
-            for k in range(d):
-                vn += (vel[i, k] - old[j, k]) * (pos[j, k] - pos[i, k]) / r
-            if vn > 0.0:
-                count += 1
-                for k in range(d):
-                    vel[i, k] -= 0.5 * (1.0 + restitution) * vn * (pos[j, k] - pos[i, k]) / r
+        count = collide_at(pos, vel, old, ptr, nbr, distance, restitution, i)
         if count:
             cuda.atomic.add(hits, 0, count)
 
@@ -369,15 +363,7 @@ def number_density_and_count(pos, ptr, nbr, re, density, count):
     """operators.number_density_and_count: eq. (5) and the neighbours closer than re."""
     re2 = re * re
     for i in range(cuda.grid(1), pos.shape[0], cuda.gridsize(1)):
-        s = 0.0
-        c = 0
-        for m in range(ptr[i], ptr[i + 1]):
-            r2 = squared_distance(pos, i, nbr[m])
-            if r2 < re2:
-                c += 1
-                s += weight(math.sqrt(r2), re)
-        density[i] = s
-        count[i] = c
+        density[i], count[i] = density_and_count_at(pos, ptr, nbr, re, re2, i)
 
 
 @cuda.jit
@@ -526,9 +512,7 @@ def spmv_dot(a_ptr, a_col, a_val, x, y, partials):
     """y = A x, and per-thread sums of x.y into partials[0]."""
     s_xy = 0.0
     for r in range(cuda.grid(1), x.shape[0], cuda.gridsize(1)):
-        s = 0.0
-        for m in range(a_ptr[r], a_ptr[r + 1]):
-            s += a_val[m] * x[a_col[m]]
+        s = row_times(a_ptr, a_col, a_val, x, r)
         y[r] = s
         s_xy += x[r] * s
     partials[0, cuda.grid(1)] = s_xy
@@ -732,40 +716,28 @@ def jacobi_start(b, inv_diag, omega, x):
 def jacobi_sweep(a_ptr, a_col, a_val, b, x, inv_diag, omega, out):
     """out = x + omega D^-1 (b - A x) (out is not x: every row reads the old x)."""
     for r in range(cuda.grid(1), b.shape[0], cuda.gridsize(1)):
-        s = 0.0
-        for m in range(a_ptr[r], a_ptr[r + 1]):
-            s += a_val[m] * x[a_col[m]]
-        out[r] = x[r] + omega * inv_diag[r] * (b[r] - s)
+        out[r] = x[r] + omega * inv_diag[r] * (b[r] - row_times(a_ptr, a_col, a_val, x, r))
 
 
 @cuda.jit
 def residual(a_ptr, a_col, a_val, b, x, out):
     """out = b - A x."""
     for r in range(cuda.grid(1), b.shape[0], cuda.gridsize(1)):
-        s = 0.0
-        for m in range(a_ptr[r], a_ptr[r + 1]):
-            s += a_val[m] * x[a_col[m]]
-        out[r] = b[r] - s
+        out[r] = b[r] - row_times(a_ptr, a_col, a_val, x, r)
 
 
 @cuda.jit
 def spmv(a_ptr, a_col, a_val, x, y):
     """y = A x (restriction by R = P^T)."""
     for r in range(cuda.grid(1), y.shape[0], cuda.gridsize(1)):
-        s = 0.0
-        for m in range(a_ptr[r], a_ptr[r + 1]):
-            s += a_val[m] * x[a_col[m]]
-        y[r] = s
+        y[r] = row_times(a_ptr, a_col, a_val, x, r)
 
 
 @cuda.jit
 def spmv_add(a_ptr, a_col, a_val, x, y):
     """y += A x (prolongation of the coarse correction by P)."""
     for r in range(cuda.grid(1), y.shape[0], cuda.gridsize(1)):
-        s = 0.0
-        for m in range(a_ptr[r], a_ptr[r + 1]):
-            s += a_val[m] * x[a_col[m]]
-        y[r] += s
+        y[r] += row_times(a_ptr, a_col, a_val, x, r)
 
 
 @cuda.jit
