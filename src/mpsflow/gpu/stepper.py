@@ -8,8 +8,9 @@ preconditioned with algebraic multigrid (:mod:`mpsflow.gpu.multigrid`) or its di
 always-recorded instruments are reduced on the device (:meth:`GpuStepper.fluid_summary` and
 friends); the host particle arrays are refreshed at frames, checkpoints and errors
 (:meth:`GpuStepper.sync_host`), and after every step only where the run has something that
-reads them then (``host_every_step``: callbacks, probes, gauges, wall forces). The checkpoint and resume of a GPU run use those host
-arrays and the device Verlet list's reference positions (resume is bit-identical).
+reads them then (``host_every_step``: callbacks, probes, gauges, wall forces). The checkpoint
+and resume of a GPU run use those host arrays, the device Verlet list's reference positions and
+the matrix the multigrid hierarchy was built from (resume is bit-identical).
 """
 
 from __future__ import annotations
