@@ -411,6 +411,25 @@ def pressure_correction(pos, vel, grad, kind, dt, rho):
             pos[i, k] += dt * dt * a
 
 
+@nb.njit(cache=True, inline="always")
+def divergence_sum_at(pos, vel, indptr, indices, re, i):
+    """sum_j (u_j - u_i).(r_j - r_i) w_ij / r_ij^2 over i's neighbours (times d/n0: the
+    velocity divergence, mps-notes 1.3). Shared with the GPU step."""
+    d = pos.shape[1]
+    s = 0.0
+    for m in range(indptr[i], indptr[i + 1]):
+        j = indices[m]
+        r2 = squared_distance(pos, i, j)
+        w = weight(math.sqrt(r2), re)
+        if w == 0.0:
+            continue
+        dot = 0.0
+        for k in range(d):
+            dot += (vel[j, k] - vel[i, k]) * (pos[j, k] - pos[i, k])
+        s += dot * w / r2
+    return s
+
+
 @kernel
 def velocity_divergence(pos, vel, indptr, indices, re, n0, out):
     """<div u>_i = d/n0 sum_j (u_j - u_i).(r_j - r_i)/r_ij^2 w_ij (mps-notes 1.3).
@@ -420,18 +439,7 @@ def velocity_divergence(pos, vel, indptr, indices, re, n0, out):
     n, d = pos.shape
     coef = d / n0
     for i in nb.prange(n):
-        s = 0.0
-        for m in range(indptr[i], indptr[i + 1]):
-            j = indices[m]
-            r2 = squared_distance(pos, i, j)
-            w = weight(np.sqrt(r2), re)
-            if w == 0.0:
-                continue
-            dot = 0.0
-            for k in range(d):
-                dot += (vel[j, k] - vel[i, k]) * (pos[j, k] - pos[i, k])
-            s += dot * w / r2
-        out[i] = coef * s
+        out[i] = coef * divergence_sum_at(pos, vel, indptr, indices, re, i)
 
 
 @nb.njit(cache=True, inline="always")

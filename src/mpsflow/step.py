@@ -59,6 +59,19 @@ def _all_finite(a):
     return True
 
 
+def add_stage_times(timings: dict, marks, collision_search: float, walls_time: float) -> None:
+    """Add one step's phase times to ``timings`` from the clock marks t0..t7 of Stepper.step
+    (start, after the first list update, after the explicit move and the walls, after the
+    collision, after the n* list update, after the assembly, after the solve, at the end)."""
+    t0, t1, t2, t3, t4, t5, t6, t7 = marks
+    timings["neighbors"] += (t1 - t0) + collision_search + (t4 - t3)
+    timings["explicit"] += (t2 - t1) + (t3 - t2) - collision_search - walls_time
+    timings["walls"] += walls_time
+    timings["ppe_assembly"] += t5 - t4
+    timings["ppe_solve"] += t6 - t5
+    timings["gradient"] += t7 - t6
+
+
 class MovingBody:
     """The particles of one moving wall body, their positions at t = 0 and their motion."""
 
@@ -308,13 +321,8 @@ class Stepper:
         self._check_finite("after the pressure correction")
         self.step_index += 1
         self.time = self.step_index * dt
-        tm = self.timings
-        tm["neighbors"] += (t1 - t0) + collision_search + (t4 - t3)
-        tm["explicit"] += (t2 - t1) + (t3 - t2) - collision_search - walls_time
-        tm["walls"] += walls_time
-        tm["ppe_assembly"] += t5 - t4
-        tm["ppe_solve"] += t6 - t5
-        tm["gradient"] += t7 - t6
+        add_stage_times(self.timings, (t0, t1, t2, t3, t4, t5, t6, t7), collision_search,
+                        walls_time)
         stats.time = self.time
         stats.ppe_iterations = result.iterations
         stats.ppe_residual = result.residual

@@ -5,7 +5,7 @@ Each kernel is the device twin of a CPU kernel of :mod:`mpsflow.operators` or
 order of operations, so the two paths agree to round-off. The formulas they share are not
 written twice (:func:`device_twin`): the weight function (the paper's eq. 4), the squared
 distance, the 2x2/3x3 inverse, n* with the neighbour count, the viscous sum, the collision
-impulses, P-hat, the pair sum of the pressure gradients and the size of a PPE row are compiled
+impulses, the velocity divergence, P-hat, the pair sum of the pressure gradients and the size of a PPE row are compiled
 for the device from the very Python functions that the CPU kernels are compiled from. What
 differs is the order of the neighbour sums (cell order here, index order on the CPU).
 
@@ -62,6 +62,8 @@ density_and_count_at = device_twin(ops.density_and_count_at,
 add_viscous_at = device_twin(ops.add_viscous_at, squared_distance=squared_distance,
                              weight=weight)
 collide_at = device_twin(ops.collide_at, squared_distance=squared_distance)
+divergence_sum_at = device_twin(ops.divergence_sum_at, squared_distance=squared_distance,
+                                weight=weight)
 
 
 @cuda.jit(device=True)
@@ -397,21 +399,9 @@ def surface_flags(density, count, kind, mode, density_limit, count_limit, surfac
 @cuda.jit
 def velocity_divergence(pos, vel, ptr, nbr, re, n0, out):
     """operators.velocity_divergence: d/n0 sum_j (u_j - u_i).r_ij w_ij / r_ij^2."""
-    n, d = pos.shape
-    coef = d / n0
-    for i in range(cuda.grid(1), n, cuda.gridsize(1)):
-        s = 0.0
-        for m in range(ptr[i], ptr[i + 1]):
-            j = nbr[m]
-            r2 = squared_distance(pos, i, j)
-            w = weight(math.sqrt(r2), re)
-            if w == 0.0:
-                continue
-            dot = 0.0
-            for k in range(d):
-                dot += (vel[j, k] - vel[i, k]) * (pos[j, k] - pos[i, k])
-            s += dot * w / r2
-        out[i] = coef * s
+    coef = pos.shape[1] / n0
+    for i in range(cuda.grid(1), pos.shape[0], cuda.gridsize(1)):
+        out[i] = coef * divergence_sum_at(pos, vel, ptr, nbr, re, i)
 
 
 # Sources (pressure/sources.py): the paper's eq. (9), and Tanaka & Masunaga (2010).

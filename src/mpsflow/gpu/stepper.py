@@ -24,7 +24,7 @@ from ..errors import PressureSolveError, SimulationError
 from ..instruments import COUNT_RADIUS
 from ..particles import Particles
 from ..pressure.assembly import solved_rows
-from ..step import NEIGHBOUR_SKIN, MovingBody, StepStats
+from ..step import NEIGHBOUR_SKIN, MovingBody, StepStats, add_stage_times
 
 
 # Every (kernel, argument types) launched, when a test sets this to a set: the kernels are then
@@ -729,14 +729,9 @@ class GpuStepper:
         t8 = clock()
 
         self.time = self.step_index * dt
-        tm = self.timings
-        tm["neighbors"] += (t1 - t0) + collision_search + (t4 - t3)
-        tm["explicit"] += (t2 - t1) + (t3 - t2) - collision_search - walls_time
-        tm["walls"] += walls_time
-        tm["ppe_assembly"] += t5 - t4
-        tm["ppe_solve"] += t6 - t5
-        tm["gradient"] += t7 - t6
-        tm["transfers"] += t8 - t7
+        add_stage_times(self.timings, (t0, t1, t2, t3, t4, t5, t6, t7), collision_search,
+                        walls_time)
+        self.timings["transfers"] += t8 - t7
         stats.time = self.time
         stats.ppe_iterations = iterations
         stats.ppe_residual = residual
