@@ -16,10 +16,8 @@ import time
 
 import numpy as np
 
-from mpsflow.config import load_case
-from mpsflow.errors import CaseError, SimulationError
-from mpsflow.simulation import Simulation
-from mpsflow.studies.analytic import _perturb, scheme_changes, with_scheme
+from mpsflow.errors import CaseError
+from mpsflow.studies.analytic import dam_break_case, run_dam_break, scheme_changes
 
 
 def main() -> int:
@@ -34,33 +32,29 @@ def main() -> int:
                         "fluid moved by up to 1e-6 l0 first")
     args = parser.parse_args()
     dt = 0.001 * args.spacing / 0.025
-    case = load_case("dam-break", {"particles.spacing": args.spacing, "time.dt": dt,
-                                   "time.end_time": args.steps * dt, "output.vtu": False,
-                                   "output.hdf5": False, "output.figures": False},
-                     preset=args.preset)
     try:
-        case = with_scheme(case, scheme_changes(args.set))
+        case = dam_break_case(args.preset, args.spacing, args.steps * dt,
+                              scheme_changes(args.set))
     except CaseError as err:
         raise SystemExit(f"error: {err}")
-    sim = Simulation(case)
-    fluid = sim.particles.kind == 0
-    _perturb(sim, fluid, args.seed)
-    print(f"{args.preset or 'case scheme'}: {sim.particles.n:,} particles, dt = {dt:g} s",
-          flush=True)
     start = time.perf_counter()
+    fluid = None
 
     def report(s, stats):
+        nonlocal fluid
+        if fluid is None:
+            fluid = s.particles.kind == 0
+            print(f"{args.preset or 'case scheme'}: {s.particles.n:,} particles, dt = {dt:g} s",
+                  flush=True)
         if s.step_index % args.every == 0:
             speed = np.linalg.norm(s.particles.velocity[fluid], axis=1).max()
             print(f"step {s.step_index}: p_max = {s.particles.pressure_raw[fluid].max():.0f} "
                   f"Pa, max |u| = {speed:.3f} m/s, PPE iterations {stats.ppe_iterations}, "
                   f"{time.perf_counter() - start:.0f} s", flush=True)
 
-    sim.callbacks.append(report)
-    try:
-        sim.run()
-    except SimulationError as err:
-        print(f"stopped: {err}")
+    result = run_dam_break(case, seed=args.seed, report=report)
+    if result["status"] != "ok":
+        print(f"stopped: {result['message']}")
         return 1
     return 0
 

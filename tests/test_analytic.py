@@ -178,8 +178,8 @@ def test_drop_runs_and_holds_what_it_holds(drop_runs):
 
 
 @pytest.mark.xfail(strict=True, reason="the inner number density of the drop ends 2.2 % above "
-                   "n0 (members +2.23, +2.20, +2.22 %, consistent, l0 = R/20; +0.7 % with the "
-                   "P-hat gradient the preset had before), while its area is within 0.2 %. An "
+                   "n0 (members +2.23, +2.20, +2.28 %, consistent, l0 = R/20; +0.7 % with the "
+                   "P-hat gradient the preset had before), while its area is within 0.22 %. An "
                    "uneven packing raises n under the convex weight; whether that is the cause "
                    "was not measured")
 def test_drop_inner_number_density_within_two_percent(drop_runs):
@@ -195,7 +195,7 @@ def _worst_with_spread(values):
 
 
 def test_drop_semi_axes_within_one_percent(drop_runs):
-    # measured +0.44 % / -0.56 % (a / b) at t = 0.0076 s, members within 4e-4 of each other
+    # measured +0.35 to +0.39 % / -0.57 to -0.56 % (a / b) at t = 0.0076 s, three members
     assert _worst_with_spread([r["axis_error_end"] for r in drop_runs]) <= an.AXIS_TARGET
 
 
@@ -275,14 +275,46 @@ def test_the_textbook_tank_does_not_stay_at_rest():
     assert r["status"] == "ok" and r["speed_at_1s"] > 10 * an.TANK_SPEED_TARGET
 
 
+# ------------------------------------------------------------------ the splash at resolution
+SPLASH_MEMBERS = (1, 2)  # the members that stopped with mps.c's collision distance, 0.5 l0
+
+
+@pytest.mark.slow
+def test_the_recommended_preset_runs_the_dam_break_through_its_splash(full_resolution):
+    """Issue 13's stability at resolution: the paper's dam break for 1 s, the fluid moved by up
+    to 1e-6 l0. At l0 = 3.1 mm (MPSFLOW_FULL, 10-18 minutes a member) these members stopped
+    on the Courant guard at 0.985 s and 0.580 s while the collision model acted from 0.5 l0
+    only (a particle squeezed to 0.52 l0 against the wall, then thrown off at 12.4 m/s, where
+    the Courant guard stops the run; docs/analytic.md). CI runs member 2 at l0 = 6.25 mm to
+    0.6 s."""
+    if full_resolution:
+        spacing, end, members = an.SPLASH_SPACING, an.SPLASH_END, SPLASH_MEMBERS
+    else:
+        spacing, end, members = 2.0 * an.SPLASH_SPACING, 0.6, SPLASH_MEMBERS[-1:]
+    for seed in members:
+        r = an.run_dam_break(an.dam_break_case(an.RECOMMENDED_PRESET, spacing, end), seed=seed)
+        assert r["status"] == "ok", (seed, r["message"])
+        assert r["t_end"] == pytest.approx(end)
+
+
+def test_the_half_spacing_collision_model_lets_the_splash_blow_up(full_resolution):
+    """The test can tell: with mps.c's 0.5 l0 member 2 stops at 0.580 s (l0 = 3.1 mm, 7 min;
+    MPSFLOW_FULL only)."""
+    if not full_resolution:
+        pytest.skip("a 7-minute run at l0 = 3.1 mm: MPSFLOW_FULL=1")
+    case = an.dam_break_case(an.RECOMMENDED_PRESET, changes={"collision_distance": 0.5})
+    r = an.run_dam_break(case, seed=2)
+    assert r["status"] == "failed" and "Courant" in r["message"]
+
+
 ENSEMBLE = 4  # the lattice and three members moved by up to 1e-6 l0 (seeds 1-3)
 
 
 @pytest.fixture(scope="module")
 def wave_runs():
-    """The standing wave judged on an ensemble: one run's zero crossings moved from -1.4 % to
-    +1.15 % of the period with the lattice moved by 1e-6 l0 (seeds 0-3: -1.40, +1.15, +0.98,
-    -1.33 %, this machine)."""
+    """The standing wave judged on an ensemble: one run's zero crossings moved from -1.03 % to
+    +0.40 % of the period with the lattice moved by 1e-6 l0 (seeds 0-3: -1.03, +0.40, +0.24,
+    -0.60 %, this machine)."""
     return [an.run_wave(an.RECOMMENDED_PRESET, seed=k) for k in range(ENSEMBLE)]
 
 
@@ -301,15 +333,17 @@ def test_standing_wave_runs_and_oscillates(wave_runs):
 
 def test_standing_wave_fitted_period_within_two_percent(wave_runs):
     """The issue's 2 %, on the centre of mass's fitted period, judged on the ensemble mean:
-    the test fails when the mean misses by more than two standard errors (measured +1.68 +-
+    the test fails when the mean misses by more than two standard errors (measured +1.78 +-
     0.02 %, consistent, l0 = 0.025 m)."""
     mean, sem = _mean_and_sem([r["centroid_period_error"] for r in wave_runs])
     assert abs(mean) <= an.PERIOD_TARGET + 2.0 * sem, (mean, sem)
 
 
 def test_standing_wave_gauge_period_within_two_percent(wave_runs):
-    """The zero crossings of the height gauge at x = l0: measured -1.40, +1.15, +0.98, -1.33 %
-    (mean -0.15 +- 0.70 %, consistent, l0 = 0.025 m; -5.0 +- 0.2 % with the P-hat gradient the
-    preset had before)."""
+    """The zero crossings of the height gauge at x = l0: measured -1.03, +0.40, +0.24, -0.60 %
+    (mean -0.25 +- 0.33 %, consistent, l0 = 0.025 m; -5.0 +- 0.2 % with the P-hat gradient the
+    preset had before). The least steady measure: the amplitude is 2 l0 and the gauge moves in
+    steps of l0 (with the collision model from 0.6 l0 it gives -2.8 %, from 0.7 l0 +5.9 %,
+    where the centre of mass moves from +1.9 to +2.6 %; docs/analytic.md)."""
     mean, sem = _mean_and_sem([r["period_error"] for r in wave_runs])
     assert abs(mean) <= an.PERIOD_TARGET + 2.0 * sem, (mean, sem)

@@ -412,12 +412,20 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # neighbour count does not (the tank blows up at about 5 s); and the count flags the
     # splash clusters that the number density misses ("number-density-exposed",
     # pressure/surface.py). docs/analytic.md, "Why the tank at rest moved".
+    # The collision model acts from 0.55 l0, not mps.c's 0.5 l0: without P-hat no pressure
+    # term keeps two particles at equal pressure apart, and in the dam break at l0 = 3.1 mm a
+    # splash particle squeezed to 0.52 l0 against the wall (n* = 1.09 n0, 57 kPa) was thrown
+    # off at 12.4 m/s (two of three members stopped on the Courant guard). 0.55 is the
+    # smallest distance tried that holds both; Lee et al. (2011) trigger at 0.85 l0, which
+    # moves the elliptical drop's semi-axes by 4 %, and 0.7 l0 the standing wave's period by
+    # +2.6 % (docs/analytic.md, "The splash at resolution").
     "consistent": {
         "scheme": {**_BASE_SCHEME, **_STABILISED, "source_term": "truncation-aware",
                    "relaxation": 0.02, "compressibility": 0.45e-9,
                    "surface_detection": "number-density-exposed", "divergence": "corrected",
                    "gradient": "corrected-difference", "wall_pressure": "extrapolated",
-                   "shifting": 2.0, "velocity_filter": 0.2, "filter_walls": True},
+                   "shifting": 2.0, "velocity_filter": 0.2, "filter_walls": True,
+                   "collision_distance": 0.55},
         "radii": {},
     },
     # Not a remedy: the settings the target paper leaves unstated, fitted to its Table 3 and

@@ -27,8 +27,8 @@ DESCRIPTIONS = {
                   "fewer neighbours than a flat surface's top row, walls at the fluid's "
                   "hydrostatically "
                   "extended pressure (Adami et al. 2012), Fickian shifting (Lind et al. 2012; "
-                  "A = 2 of Skillen et al. 2013) and a velocity filter (0.2) that leaves linear "
-                  "fields alone",
+                  "A = 2 of Skillen et al. 2013), a velocity filter (0.2) that leaves linear "
+                  "fields alone, and the collision model from 0.55 l0 (mps.c: 0.5 l0)",
 }
 
 # The targets of issue 13 ("Done means"), each with the row key it reads.
