@@ -18,6 +18,7 @@ import numpy as np
 
 from mpsflow.errors import CaseError
 from mpsflow.studies.analytic import dam_break_case, run_dam_break, scheme_changes
+from mpsflow.studies.bench import paper_courant_dt
 
 
 def main() -> int:
@@ -31,7 +32,7 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0, help="> 0: an ensemble member, the "
                         "fluid moved by up to 1e-6 l0 first")
     args = parser.parse_args()
-    dt = 0.001 * args.spacing / 0.025
+    dt = paper_courant_dt(args.spacing)
     try:
         case = dam_break_case(args.preset, args.spacing, args.steps * dt,
                               scheme_changes(args.set))

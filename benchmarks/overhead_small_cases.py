@@ -26,8 +26,9 @@ _WORKER = r"""
 import json, sys, time
 import numpy as np
 from mpsflow import Simulation, load_case
+from mpsflow.studies.bench import paper_courant_dt
 spacing, steps = float(sys.argv[1]), int(sys.argv[2])
-dt = 0.001 * spacing / 0.025
+dt = paper_courant_dt(spacing)
 warm = 5
 case = load_case("dam-break", {"particles.spacing": spacing, "time.dt": dt,
                                "time.end_time": (warm + steps) * dt, "output.figures": False,

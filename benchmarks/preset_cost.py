@@ -13,16 +13,12 @@ from __future__ import annotations
 import argparse
 import time
 
-from mpsflow.config import load_case
+from mpsflow.studies.analytic import dam_break_case
 from mpsflow.simulation import Simulation
 
 
 def time_preset(preset: str, spacing: float, steps: int, warmup: int = 3) -> dict:
-    dt = 0.001 * spacing / 0.025
-    case = load_case("dam-break", {"particles.spacing": spacing, "time.dt": dt,
-                                   "time.end_time": 10.0, "output.vtu": False,
-                                   "output.hdf5": False, "output.figures": False},
-                     preset=preset)
+    case = dam_break_case(preset, spacing, end_time=10.0)
     stepper = Simulation(case).stepper
     for _ in range(warmup):
         stepper.step()

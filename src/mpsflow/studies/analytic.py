@@ -515,7 +515,7 @@ TANK_3D_PRESETS = ("textbook", RECOMMENDED_PRESET)
 
 
 # The paper's dam break at a fine spacing for a whole second (issue 13, "stability at every
-# resolution"): dt = 0.001 s x l0 / 0.025 m (the paper's Courant number, as `mpsflow bench`).
+# resolution"), Delta t scaled with l0 as in `mpsflow bench` (bench.paper_courant_dt).
 SPLASH_SPACING = 0.003125  # m: 15,648 particles, 8,000 steps (docs/analytic.md)
 SPLASH_END = 1.0  # s
 
@@ -524,8 +524,10 @@ def dam_break_case(preset: str | None, spacing: float = SPLASH_SPACING,
                    end_time: float = SPLASH_END, changes: dict | None = None) -> CaseConfig:
     """The built-in dam break at ``spacing`` with Delta t scaled with l0, no outputs; ``preset``
     None keeps the case's own scheme; ``changes`` are scheme options set on top."""
-    dt = 0.001 * spacing / 0.025
-    case = load_case("dam-break", {"particles.spacing": spacing, "time.dt": dt,
+    from .bench import paper_courant_dt
+
+    case = load_case("dam-break", {"particles.spacing": spacing,
+                                   "time.dt": paper_courant_dt(spacing),
                                    "time.end_time": end_time, "output.vtu": False,
                                    "output.hdf5": False, "output.figures": False},
                      preset=preset)
@@ -541,21 +543,17 @@ def run_dam_break(case: CaseConfig, seed: int = 0, report=None) -> dict:
     sim = Simulation(case)
     fluid = sim.particles.kind == 0
     _perturb(sim, fluid, seed)
-    peaks = {"speed": 0.0, "pressure": 0.0}
-
-    def track(s, stats):
-        peaks["speed"] = max(peaks["speed"],
-                             float(np.linalg.norm(s.particles.velocity[fluid], axis=1).max()))
-        peaks["pressure"] = max(peaks["pressure"], float(s.particles.pressure_raw[fluid].max()))
-        if report is not None:
-            report(s, stats)
-
-    sim.callbacks.append(track)
+    if report is not None:
+        sim.callbacks.append(report)
+    record = Record()
     start = _time.perf_counter()
-    failure = _run(sim, Record(), lambda s: {})
+    failure = _run(sim, record, lambda s: {
+        "speed": float(np.linalg.norm(s.particles.velocity[fluid], axis=1).max()),
+        "pressure": float(s.particles.pressure_raw[fluid].max())})
     return {"status": "ok" if failure is None else "failed", "message": failure,
             "t_end": float(sim.time), "seed": seed, "particles": sim.particles.n,
-            "max_speed": peaks["speed"], "max_pressure": peaks["pressure"],
+            "max_speed": float(record.array("speed").max()),
+            "max_pressure": float(record.array("pressure").max()),
             "wall_s": _time.perf_counter() - start}
 
 

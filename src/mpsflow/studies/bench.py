@@ -48,6 +48,12 @@ MILLION_3D = {"particles.spacing": 0.006, "geometry.bodies.tank.size": [1.0, 1.0
 BENCH_COMPRESSIBILITY = 0.45e-9  # 1/Pa, mps.c's COMPRESSIBILITY (mps-notes section 1.6)
 
 
+def paper_courant_dt(spacing: float) -> float:
+    """Delta t proportional to l0, 0.001 s at 0.025 m: the Courant number of the paper's case at
+    any spacing (the benchmark sizes, the fine dam break of issue 13)."""
+    return 0.001 * spacing / 0.025
+
+
 def case_overrides(size: str) -> tuple[str, dict]:
     """(built-in case, overrides) of a benchmark size."""
     if size == "1m":
@@ -64,7 +70,7 @@ def case_overrides(size: str) -> tuple[str, dict]:
     # with kappa = 0 the wide million-particle column diverges within 30 steps (its pressure
     # oscillates from step to step from the start; measured here, with the solver before and
     # after the optimisation alike), and so does the paper's column at l0 <= 0.78 mm.
-    return case, {**base, "time.dt": 0.001 * spacing / 0.025, "output.figures": False,
+    return case, {**base, "time.dt": paper_courant_dt(spacing), "output.figures": False,
                   "scheme.compressibility": BENCH_COMPRESSIBILITY}
 
 
