@@ -190,6 +190,41 @@ def test_all_inner_without_surface_counts_everything_unconnected():
     np.testing.assert_allclose(system.inner_matrix @ res.x, np.ones(36), rtol=1e-9)
 
 
+@pytest.mark.parametrize("laplacian", ["standard", "higher-order"])
+def test_one_pass_assembly_matches_the_counting_pass(laplacian):
+    """With one thread the matrix is written in one pass into the last step's arrays; it must
+    be the counting pass's matrix entry for entry, also when the arrays are too short (the
+    step then counts first) and when the next system is smaller."""
+    import numba
+    from mpsflow.pressure.assembly import AssemblyBuffers
+
+    pos, idx, kind, surface = tank_case()
+    rng = np.random.default_rng(5)
+    re, n0, lam = lap_constants(3.1)
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        buffers = AssemblyBuffers()
+        for trial in range(4):
+            moved = pos + 0.2 * L0 * rng.standard_normal(pos.shape)
+            flags = surface.copy()
+            flags[rng.random(pos.shape[0]) < (0.05, 0.4, 0.0, 0.2)[trial]] = 1
+            indptr, indices = neighbours(moved, 3.1 * L0)
+            args = (moved, kind, flags, indptr, indices, re, n0, lam, RHO, KAPPA, DT)
+            kw = dict(laplacian=laplacian, spacing=L0)
+            if trial == 2:  # too short for this system: the counting pass must take over
+                buffers.columns, buffers.values = buffers.columns[:10], buffers.values[:10]
+            reused = assemble_ppe(*args, buffers=buffers, **kw)
+            fresh = assemble_ppe(*args, **kw)  # fresh buffers: always the counting pass
+            np.testing.assert_array_equal(reused.indptr, fresh.indptr)
+            np.testing.assert_array_equal(reused.columns, fresh.columns)
+            np.testing.assert_array_equal(reused.values, fresh.values)
+            assert reused.unconnected == fresh.unconnected
+            assert reused.columns.shape[0] == reused.indptr[-1]
+    finally:
+        numba.set_num_threads(before)
+
+
 _COINCIDENT_SCRIPT = textwrap.dedent("""
     import itertools
     import numpy as np

@@ -106,6 +106,25 @@ def kernel(fn=None, **options):
 
 PARALLEL = False  # the variants see their own value (see Kernel)
 
+# SHARED_SUMS. The per-particle pair sums of the hot kernels (viscous term, pressure gradient)
+# are plain compiled functions that keep their sums in scalars and return them, and the kernel
+# stores them. Two other forms were slower, for the same additions in the same order (so the
+# same bits), measured here on the P-hat gradient at 584 particles, one thread: a helper
+# inlined by Numba (inline="always") that adds into out[i, k] took 25.2 us, the same helper
+# returning its sums 24.5 us, and this form 17.5 us (16.1 us with the loop written into the
+# kernel); at 4,640 particles the inlined helper took 403 us against 262 us written in.
+
+
+@nb.njit(cache=True, inline="always")
+def store_sums(out, i, sums):
+    """out[i, :d] = the (x, y, z) sums of a pair loop (d <= 3)."""
+    d = out.shape[1]
+    out[i, 0] = sums[0]
+    if d > 1:
+        out[i, 1] = sums[1]
+    if d > 2:
+        out[i, 2] = sums[2]
+
 
 @nb.njit(cache=True, inline="always")
 def squared_distance(pos, i, j):
@@ -152,17 +171,26 @@ def density_and_count_at(pos, indptr, indices, re, re2, i):
     return s, c
 
 
-@nb.njit(cache=True, inline="always")
-def add_viscous_at(pos, vel, indptr, indices, re, coef, out, i):
-    """out[i] += coef sum_j (u_j - u_i) w_ij: eq. (7) on the velocity, coef = nu 2d/(n0 lam)."""
+@nb.njit(cache=True)
+def viscous_sum_at(pos, vel, indptr, indices, re, coef, i):
+    """coef sum_j (u_j - u_i) w_ij of particle i as (x, y, z) (z = 0 in 2D, y = z = 0 in 1D):
+    eq. (7) on the velocity, coef = nu 2d/(n0 lam). Shared with the GPU step. A plain compiled
+    function returning its sums (see SHARED_SUMS)."""
     d = pos.shape[1]
+    a0 = 0.0
+    a1 = 0.0
+    a2 = 0.0
     for m in range(indptr[i], indptr[i + 1]):
         j = indices[m]
         w = weight(math.sqrt(squared_distance(pos, i, j)), re)
         if w == 0.0:
             continue
-        for k in range(d):
-            out[i, k] += coef * (vel[j, k] - vel[i, k]) * w
+        a0 += coef * (vel[j, 0] - vel[i, 0]) * w
+        if d > 1:
+            a1 += coef * (vel[j, 1] - vel[i, 1]) * w
+        if d > 2:
+            a2 += coef * (vel[j, 2] - vel[i, 2]) * w
+    return a0, a1, a2
 
 
 @nb.njit(cache=True, inline="always")
@@ -245,7 +273,7 @@ def viscous_gravity_acceleration(pos, vel, kind, indptr, indices, re, n0, lam, n
             out[i, k] = 0.0
         if kind[i] != FLUID:
             continue
-        add_viscous_at(pos, vel, indptr, indices, re, coef, out, i)
+        store_sums(out, i, viscous_sum_at(pos, vel, indptr, indices, re, coef, i))
         for k in range(d):
             out[i, k] += gravity[k]
 
@@ -340,13 +368,16 @@ def non_dummy_weight(pos, kind, re, i, j):
     return weight(math.sqrt(r2), re), r2
 
 
-@nb.njit(cache=True, inline="always")
-def add_pair_gradient_at(pos, pressure, ref_i, reference, kind, indptr, indices, re, coef,
-                         symmetric, out, i):
-    """out[i] += coef sum_j c_ij (r_j - r_i) w_ij / r_ij^2 over i's non-dummy neighbours, with
-    c_ij = P_j - ref_i, plus P_i - reference[j] when ``symmetric`` (the CMPS pair term).
-    Shared with the GPU step."""
+@nb.njit(cache=True)
+def pair_gradient_sum_at(pos, pressure, ref_i, reference, kind, indptr, indices, re, coef,
+                         symmetric, i):
+    """coef sum_j c_ij (r_j - r_i) w_ij / r_ij^2 over i's non-dummy neighbours as (x, y, z),
+    with c_ij = P_j - ref_i, plus P_i - reference[j] when ``symmetric`` (the CMPS pair term).
+    Shared with the GPU step; a plain compiled function returning its sums (see SHARED_SUMS)."""
     d = pos.shape[1]
+    a0 = 0.0
+    a1 = 0.0
+    a2 = 0.0
     for m in range(indptr[i], indptr[i + 1]):
         j = indices[m]
         w, r2 = non_dummy_weight(pos, kind, re, i, j)
@@ -356,8 +387,12 @@ def add_pair_gradient_at(pos, pressure, ref_i, reference, kind, indptr, indices,
         if symmetric:
             c += pressure[i] - reference[j]
         f = coef * c * w / r2
-        for k in range(d):
-            out[i, k] += f * (pos[j, k] - pos[i, k])
+        a0 += f * (pos[j, 0] - pos[i, 0])
+        if d > 1:
+            a1 += f * (pos[j, 1] - pos[i, 1])
+        if d > 2:
+            a2 += f * (pos[j, 2] - pos[i, 2])
+    return a0, a1, a2
 
 
 @kernel
@@ -386,8 +421,8 @@ def _pair_pressure_gradient(pos, pressure, reference, kind, indptr, indices, re,
         ref_i = reference[i]
         if own_minimum:
             ref_i = minimum_pressure_at(pos, pressure, kind, indptr, indices, re2, i)
-        add_pair_gradient_at(pos, pressure, ref_i, reference, kind, indptr, indices, re, coef,
-                             symmetric, out, i)
+        store_sums(out, i, pair_gradient_sum_at(pos, pressure, ref_i, reference, kind, indptr,
+                                                indices, re, coef, symmetric, i))
 
 
 @kernel

@@ -56,7 +56,7 @@ small_inverse = device_twin(ops.small_inverse)
 non_dummy_weight = device_twin(ops.non_dummy_weight, squared_distance=squared_distance,
                                weight=weight)
 minimum_pressure_at = device_twin(ops.minimum_pressure_at, squared_distance=squared_distance)
-add_pair_gradient_at = device_twin(ops.add_pair_gradient_at,
+pair_gradient_sum_at = device_twin(ops.pair_gradient_sum_at,
                                    non_dummy_weight=non_dummy_weight)
 corrected_gradient_at = device_twin(ops.corrected_gradient_at,
                                     non_dummy_weight=non_dummy_weight,
@@ -64,8 +64,9 @@ corrected_gradient_at = device_twin(ops.corrected_gradient_at,
 row_entries_at = device_twin(assembly.row_entries_at, squared_distance=squared_distance)
 density_and_count_at = device_twin(ops.density_and_count_at,
                                    squared_distance=squared_distance, weight=weight)
-add_viscous_at = device_twin(ops.add_viscous_at, squared_distance=squared_distance,
+viscous_sum_at = device_twin(ops.viscous_sum_at, squared_distance=squared_distance,
                              weight=weight)
+store_sums = device_twin(ops.store_sums)
 collide_at = device_twin(ops.collide_at, squared_distance=squared_distance)
 divergence_sum_at = device_twin(ops.divergence_sum_at, squared_distance=squared_distance,
                                 weight=weight)
@@ -323,7 +324,7 @@ def viscous_gravity_acceleration(pos, vel, kind, ptr, nbr, re, coef, gravity, ou
             out[i, k] = 0.0
         if kind[i] != FLUID:
             continue
-        add_viscous_at(pos, vel, ptr, nbr, re, coef, out, i)
+        store_sums(out, i, viscous_sum_at(pos, vel, ptr, nbr, re, coef, i))
         for k in range(d):
             out[i, k] += gravity[k]
 
@@ -607,8 +608,8 @@ def pair_pressure_gradient(pos, pressure, reference, kind, ptr, nbr, re, n0, own
         ref_i = reference[i]
         if own_minimum:
             ref_i = minimum_pressure_at(pos, pressure, kind, ptr, nbr, re2, i)
-        add_pair_gradient_at(pos, pressure, ref_i, reference, kind, ptr, nbr, re, coef,
-                             symmetric, out, i)
+        store_sums(out, i, pair_gradient_sum_at(pos, pressure, ref_i, reference, kind, ptr,
+                                                nbr, re, coef, symmetric, i))
 
 
 def _corrected_gradient_kernel(dim: int):

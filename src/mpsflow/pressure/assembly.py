@@ -22,6 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..lattice import higher_order_laplacian_sum
+from .. import operators as _ops
 from ..operators import DUMMY, kernel, squared_distance
 from .multigrid import CSR
 
@@ -147,6 +148,69 @@ def _fill_rows(pos, kind, surface, row_of, particle, indptr, indices, re, coef, 
         a_val[diag_at] = diag
 
 
+@nb.njit(cache=True)
+def _fill_rows_once(pos, kind, surface, row_of, particle, indptr, indices, re, coef,
+                    diag_extra, dirichlet_diag, reached, higher_order, a_ptr, a_col, a_val):
+    """The one-thread assembly in one pass: each row written where the last ended, so no
+    counting pass (:func:`_row_counts`) is needed; the same entries in the same order as
+    :func:`_fill_rows`. Returns the entry count, or -1 where a row might not fit in the arrays
+    (the caller then counts first). The test is on the row's bound, 1 + its neighbour count,
+    so the loop over the pairs has none.
+
+    The row body is :func:`_fill_rows`'s, written out again: shared through an inlined
+    helper, both kernels ran 2.2-2.8 times slower (16.6 against 46.5 us at 584 particles,
+    measured here), because the compiled pair loop then lost its optimisations."""
+    nrow = particle.shape[0]
+    re2 = re * re
+    cap = a_col.shape[0]
+    a_ptr[0] = 0
+    end = 0
+    for r in range(nrow):
+        i = particle[r]
+        start = end
+        if start + 1 + (indptr[i + 1] - indptr[i]) > cap:
+            return -1
+        if surface[i] != 0:  # Dirichlet row: P_i = 0
+            a_col[start] = r
+            a_val[start] = dirichlet_diag
+            end = start + 1
+            a_ptr[r + 1] = end
+            continue
+        m_out = start
+        diag_at = -1
+        diag = 0.0
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            if kind[j] == DUMMY:
+                continue
+            r2 = squared_distance(pos, i, j)
+            if not (r2 > 0.0 and r2 < re2):
+                continue
+            if higher_order:
+                w = re / (r2 * np.sqrt(r2))
+            else:
+                w = max(re / np.sqrt(r2) - 1.0, 0.0)
+            diag += coef * w
+            if surface[j] == 0:
+                if diag_at < 0 and j > i:
+                    diag_at = m_out
+                    m_out += 1
+                a_col[m_out] = row_of[j]
+                a_val[m_out] = -coef * w
+                m_out += 1
+        if diag_at < 0:
+            diag_at = m_out
+            m_out += 1
+        diag += diag_extra
+        if not reached[i]:
+            diag *= 2.0
+        a_col[diag_at] = r
+        a_val[diag_at] = diag
+        end = m_out
+        a_ptr[r + 1] = end
+    return end
+
+
 @dataclass
 class PPESystem:
     """The PPE over every non-dummy particle, in CSR arrays (uint32 indices).
@@ -199,11 +263,17 @@ class AssemblyBuffers:
         self.columns = np.zeros(0, dtype=np.uint32)
         self.values = np.zeros(0)
 
-    def take(self, nrow: int, nnz: int):
+    def rows(self, nrow: int) -> np.ndarray:
         if self.indptr.shape[0] != nrow + 1:
             self.indptr = np.zeros(nrow + 1, dtype=np.uint32)
-        if self.columns.shape[0] < nnz:
-            capacity = int(1.25 * nnz) + 16
+        return self.indptr
+
+    def take(self, nrow: int, nnz: int, headroom: int = 0):
+        """Arrays for ``nnz`` entries; the value and column arrays hold at least ``headroom``
+        more (the one-pass assembly needs room for a row's bound past the last entry)."""
+        self.rows(nrow)
+        if self.columns.shape[0] < nnz + headroom:
+            capacity = int(1.25 * nnz) + 16 + headroom
             self.columns = np.empty(capacity, dtype=np.uint32)
             self.values = np.empty(capacity)
         return self.indptr, self.columns[:nnz], self.values[:nnz]
@@ -229,12 +299,8 @@ def assemble_ppe(pos, kind, surface, indptr, indices, re_lap, n0_lap, lam, densi
     row_of, particle = solved_rows(kind) if rows is None else rows
     if reached is None:
         reached = _connected_to_surface(pos, kind, surface, indptr, indices, re_lap)
-    counts = _row_counts(pos, surface, row_of, particle, indptr, indices, re_lap)
     nrow = particle.shape[0]
-    nnz = int(counts.sum(dtype=np.int64))
-    a_ptr, a_col, a_val = (buffers or AssemblyBuffers()).take(nrow, nnz)
-    a_ptr[0] = 0
-    np.cumsum(counts, out=a_ptr[1:])
+    buffers = buffers or AssemblyBuffers()
     # Dirichlet rows get the diagonal of a fully supported inner row rather than 1: a particle
     # that changes between surface and inner then keeps the scale of its row, and a multigrid
     # hierarchy built before the change stays a good preconditioner after it.
@@ -243,8 +309,27 @@ def assemble_ppe(pos, kind, surface, indptr, indices, re_lap, n0_lap, lam, densi
         dirichlet_diag = coef * full + diag_extra
     else:
         dirichlet_diag = coef * n0_lap + diag_extra
-    _fill_rows(pos, kind, surface, row_of, particle, indptr, indices, re_lap, coef, diag_extra,
-               dirichlet_diag, reached, higher_order, a_ptr, a_col, a_val)
+    nnz = -1
+    if _ops._thread_count() == 1 and buffers.columns.shape[0] > 0:
+        # One thread: one pass into the arrays of the last step (the counting pass is a
+        # tenth of a small case's step); a step that needs more room counts first below.
+        a_ptr = buffers.rows(nrow)
+        nnz = _fill_rows_once(pos, kind, surface, row_of, particle, indptr, indices, re_lap,
+                              coef, diag_extra, dirichlet_diag, reached, higher_order, a_ptr,
+                              buffers.columns, buffers.values)
+        if nnz >= 0:
+            a_col, a_val = buffers.columns[:nnz], buffers.values[:nnz]
+    if nnz < 0:
+        counts = _row_counts(pos, surface, row_of, particle, indptr, indices, re_lap)
+        nnz = int(counts.sum(dtype=np.int64))
+        # Room for the widest row past the last entry: the next step's one pass then fits
+        # unless the matrix itself grew.
+        widest = int(np.max(np.diff(indptr))) + 1 if indptr.shape[0] > 1 else 1
+        a_ptr, a_col, a_val = buffers.take(nrow, nnz, widest)
+        a_ptr[0] = 0
+        np.cumsum(counts, out=a_ptr[1:])
+        _fill_rows(pos, kind, surface, row_of, particle, indptr, indices, re_lap, coef,
+                   diag_extra, dirichlet_diag, reached, higher_order, a_ptr, a_col, a_val)
     inner_mask = surface[particle] == 0
     inner_rows = np.flatnonzero(inner_mask)
     unconnected = int(np.count_nonzero(inner_mask & ~reached[particle]))
