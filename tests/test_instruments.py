@@ -112,3 +112,27 @@ def test_a_3d_gauge_between_lattice_columns_reads_their_top():
     assert column_height(pos, kind, counts, x, gauge_half_width(l0, True), 3, y, True) == \
         pytest.approx(9 * l0)
     assert gauge_half_width(l0, False) == pytest.approx(0.5 * l0)
+
+
+@pytest.mark.parametrize("enough", [0, 1, 3, 8])
+def test_fluid_counts_that_stop_at_enough_give_the_same_verdicts(enough):
+    """The instruments count fluid neighbours only up to min_neighbours: every particle must
+    be on the same side of it as with the full count, on a lattice with scattered droplets."""
+    from mpsflow.instruments import fluid_neighbour_count
+    from mpsflow.neighbors import build_neighbor_list
+
+    rng = np.random.default_rng(3)
+    l0 = 0.01
+    grid = np.stack(np.meshgrid(np.arange(20), np.arange(12)), -1).reshape(-1, 2) * l0
+    droplets = rng.uniform([0.25, 0.0], [0.6, 0.3], size=(40, 2))
+    pos = np.ascontiguousarray(np.vstack([grid, droplets]))
+    kind = np.full(pos.shape[0], FLUID, dtype=np.int8)
+    kind[rng.random(pos.shape[0]) < 0.1] = WALL
+    nl = build_neighbor_list(pos, 2.5 * l0)
+    full = np.zeros(pos.shape[0], np.int32)
+    capped = np.zeros_like(full)
+    fluid_neighbour_count(pos, kind, nl.indptr, nl.indices, 2.1 * l0, full)
+    fluid_neighbour_count(pos, kind, nl.indptr, nl.indices, 2.1 * l0, capped, enough)
+    assert full.max() > enough  # the cap is reached somewhere
+    np.testing.assert_array_equal(capped >= enough, full >= enough)
+    np.testing.assert_array_equal(capped, np.minimum(full, enough))

@@ -62,6 +62,35 @@ def _all_finite(a):
     return True
 
 
+@nb.njit(cache=True)
+def _gather_rhs(source, row_particle, surface, rhs):
+    """rhs[r] = source of row r's particle, 0 on Dirichlet rows (P = 0); returns the number of
+    surface particles. One pass in place of three NumPy calls and a count."""
+    for r in range(row_particle.shape[0]):
+        i = row_particle[r]
+        rhs[r] = 0.0 if surface[i] != 0 else source[i]
+    n_surface = 0
+    for i in range(surface.shape[0]):
+        if surface[i] != 0:
+            n_surface += 1
+    return n_surface
+
+
+@nb.njit(cache=True)
+def _scatter_pressure(x, row_particle, surface, clamp, raw, used):
+    """raw = the solution on the solved rows, 0 on dummies and exactly 0 on surface particles
+    (whatever the solver's round-off); used = max(raw, 0) with clamping (NumPy's maximum: NaN
+    kept, -0.0 kept), else raw."""
+    for i in range(raw.shape[0]):
+        raw[i] = 0.0
+    for r in range(row_particle.shape[0]):
+        i = row_particle[r]
+        raw[i] = 0.0 if surface[i] != 0 else x[r]
+    for i in range(raw.shape[0]):
+        v = raw[i]
+        used[i] = 0.0 if clamp and v < 0.0 else v
+
+
 def non_finite_error(p, step: int, dt: float, where: str) -> SimulationError:
     """The error of a step that left a position or velocity non-finite, naming (up to ten of)
     the particles by id. Shared with the GPU step."""
@@ -270,8 +299,7 @@ class Stepper:
                               self._ppe_buffers, laplacian=scheme.laplacian, spacing=d.spacing)
         row_particle = system.particle
         rhs = self._rhs
-        np.take(source, row_particle, out=rhs)
-        rhs[surface[row_particle] != 0] = 0.0  # Dirichlet rows: P = 0
+        n_surface = _gather_rhs(source, row_particle, surface, rhs)  # Dirichlet rows: P = 0
         t5 = clock()
         result = self.pressure_solver.solve(system.csr, rhs, p.pressure_raw[row_particle])
         mg = self.pressure_solver.multigrid
@@ -282,14 +310,9 @@ class Stepper:
             np.copyto(self._multigrid_position, pos)
             np.copyto(self._multigrid_surface, surface)
         t6 = clock()
-        p.pressure_raw[:] = 0.0
-        p.pressure_raw[row_particle] = result.x
-        p.pressure_raw[surface != 0] = 0.0  # exactly, whatever the solver's round-off
         # 6. clamping acts on the pressure used, never on the stored raw solution.
-        if scheme.clamp_negative_pressure:
-            np.maximum(p.pressure_raw, 0.0, out=p.pressure)
-        else:
-            p.pressure[:] = p.pressure_raw
+        _scatter_pressure(result.x, row_particle, surface, scheme.clamp_negative_pressure,
+                          p.pressure_raw, p.pressure)
         # 7. pressure gradient and 8. correction.
         felt = p.pressure
         if self._wall_head is not None:
@@ -335,6 +358,6 @@ class Stepper:
         stats.ppe_iterations = result.iterations
         stats.ppe_residual = result.residual
         stats.ppe_rows = int(system.inner_rows.shape[0])
-        stats.n_surface = int(np.count_nonzero(surface))
+        stats.n_surface = n_surface
         stats.unconnected = system.unconnected
         return stats

@@ -211,6 +211,24 @@ def _fill_rows_once(pos, kind, surface, row_of, particle, indptr, indices, re, c
     return end
 
 
+@nb.njit(cache=True)
+def _inner_rows(surface, particle, reached):
+    """(rows of the inner particles, how many of them have no path to a Dirichlet particle),
+    in one pass instead of five NumPy calls (a small case's step pays for each)."""
+    nrow = particle.shape[0]
+    rows = np.empty(nrow, dtype=np.int64)
+    count = 0
+    unconnected = 0
+    for r in range(nrow):
+        i = particle[r]
+        if surface[i] == 0:
+            rows[count] = r
+            count += 1
+            if not reached[i]:
+                unconnected += 1
+    return rows[:count], unconnected
+
+
 @dataclass
 class PPESystem:
     """The PPE over every non-dummy particle, in CSR arrays (uint32 indices).
@@ -330,8 +348,6 @@ def assemble_ppe(pos, kind, surface, indptr, indices, re_lap, n0_lap, lam, densi
         np.cumsum(counts, out=a_ptr[1:])
         _fill_rows(pos, kind, surface, row_of, particle, indptr, indices, re_lap, coef,
                    diag_extra, dirichlet_diag, reached, higher_order, a_ptr, a_col, a_val)
-    inner_mask = surface[particle] == 0
-    inner_rows = np.flatnonzero(inner_mask)
-    unconnected = int(np.count_nonzero(inner_mask & ~reached[particle]))
+    inner_rows, unconnected = _inner_rows(surface, particle, reached)
     return PPESystem(indptr=a_ptr, columns=a_col, values=a_val, particle=particle,
                      inner_rows=inner_rows, unconnected=unconnected)
