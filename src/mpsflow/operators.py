@@ -496,15 +496,17 @@ def velocity_divergence(pos, vel, indptr, indices, re, n0, out):
         out[i] = coef * divergence_sum_at(pos, vel, indptr, indices, re, i)
 
 
-@nb.njit(cache=True, inline="always")
-def _velocity_moments(pos, vel, kind, i, indptr, indices, re, with_dummies, with_walls, moment,
-                      grad):
+@nb.njit(cache=True)
+def velocity_moment_sums(pos, vel, kind, i, indptr, indices, re, with_dummies, with_walls):
     """Sums over i's neighbours within re (fluid always; walls and dummies as asked):
     moment = sum_j w r_ij (x) r_ij / r^2 and grad[a, b] = sum_j (u_j - u_i)_a (r_ij)_b w / r^2,
-    written into the zeroed (d, d) arrays; returns the number of neighbours summed. Then
-    grad moment^-1 is the velocity gradient, exact for a linear field."""
+    returned as (count, moment row by row, grad row by row), each matrix as 3 x 3 (zeros past
+    d); count is the number of neighbours summed. Then grad moment^-1 is the velocity
+    gradient, exact for a linear field. Sums in scalars (see SHARED_SUMS; d <= 3)."""
     d = pos.shape[1]
     count = 0
+    m00 = m01 = m02 = m10 = m11 = m12 = m20 = m21 = m22 = 0.0
+    g00 = g01 = g02 = g10 = g11 = g12 = g20 = g21 = g22 = 0.0
     for m in range(indptr[i], indptr[i + 1]):
         j = indices[m]
         if (kind[j] == DUMMY and not with_dummies) or (kind[j] == WALL and not with_walls):
@@ -514,13 +516,49 @@ def _velocity_moments(pos, vel, kind, i, indptr, indices, re, with_dummies, with
         if w == 0.0:
             continue
         count += 1
-        for a in range(d):
-            ra = pos[j, a] - pos[i, a]
-            for b in range(d):
-                rb = pos[j, b] - pos[i, b]
-                moment[a, b] += w * ra * rb / r2
-                grad[a, b] += (vel[j, a] - vel[i, a]) * rb * w / r2
-    return count
+        r0 = pos[j, 0] - pos[i, 0]
+        u0 = vel[j, 0] - vel[i, 0]
+        m00 += w * r0 * r0 / r2
+        g00 += u0 * r0 * w / r2
+        if d > 1:
+            r1 = pos[j, 1] - pos[i, 1]
+            u1 = vel[j, 1] - vel[i, 1]
+            m01 += w * r0 * r1 / r2
+            g01 += u0 * r1 * w / r2
+            m10 += w * r1 * r0 / r2
+            g10 += u1 * r0 * w / r2
+            m11 += w * r1 * r1 / r2
+            g11 += u1 * r1 * w / r2
+            if d > 2:
+                r_2 = pos[j, 2] - pos[i, 2]
+                u2 = vel[j, 2] - vel[i, 2]
+                m02 += w * r0 * r_2 / r2
+                g02 += u0 * r_2 * w / r2
+                m12 += w * r1 * r_2 / r2
+                g12 += u1 * r_2 * w / r2
+                m20 += w * r_2 * r0 / r2
+                g20 += u2 * r0 * w / r2
+                m21 += w * r_2 * r1 / r2
+                g21 += u2 * r1 * w / r2
+                m22 += w * r_2 * r_2 / r2
+                g22 += u2 * r_2 * w / r2
+    return (float(count), m00, m01, m02, m10, m11, m12, m20, m21, m22,
+            g00, g01, g02, g10, g11, g12, g20, g21, g22)
+
+
+@nb.njit(cache=True, inline="always")
+def unpack_matrix(sums, first, out):
+    """out[a, b] = sums[first + 3 a + b] for a, b < d: a 3 x 3 block of a sums tuple."""
+    d = out.shape[0]
+    for a in range(d):
+        for b in range(d):
+            out[a, b] = sums[first + 3 * a + b]
+
+
+# Kernels with small per-particle matrices take their scratch once per block of particles
+# (np.empty per particle costs an allocation each: 14 % of fluid_velocity_gradient at 4,640
+# particles, measured here).
+SCRATCH_BLOCK = 256
 
 
 @kernel
@@ -532,24 +570,27 @@ def corrected_velocity_divergence(pos, vel, kind, indptr, indices, re, n0, out):
     C = d I and this is :func:`velocity_divergence`, whose neighbours (every kind) it sums
     over; a moment matrix with det below a tenth of the full lattice's falls back to d I."""
     n, d = pos.shape
-    for i in nb.prange(n):
-        moment = np.zeros((d, d))
-        grad = np.zeros((d, d))
-        _velocity_moments(pos, vel, kind, i, indptr, indices, re, True, True, moment, grad)
-        for a in range(d):
-            for b in range(d):
-                moment[a, b] /= n0
-                grad[a, b] /= n0
-        s = 0.0
+    for c in nb.prange((n + SCRATCH_BLOCK - 1) // SCRATCH_BLOCK):
+        moment = np.empty((d, d))
+        grad = np.empty((d, d))
         corr = np.empty((d, d))
-        if abs(small_inverse(moment, corr)) > 0.1 / d ** d:
+        for i in range(c * SCRATCH_BLOCK, min(n, (c + 1) * SCRATCH_BLOCK)):
+            sums = velocity_moment_sums(pos, vel, kind, i, indptr, indices, re, True, True)
+            unpack_matrix(sums, 1, moment)
+            unpack_matrix(sums, 10, grad)
             for a in range(d):
                 for b in range(d):
-                    s += grad[a, b] * corr[b, a]
-        else:
-            for a in range(d):
-                s += d * grad[a, a]
-        out[i] = s
+                    moment[a, b] /= n0
+                    grad[a, b] /= n0
+            s = 0.0
+            if abs(small_inverse(moment, corr)) > 0.1 / d ** d:
+                for a in range(d):
+                    for b in range(d):
+                        s += grad[a, b] * corr[b, a]
+            else:
+                for a in range(d):
+                    s += d * grad[a, a]
+            out[i] = s
 
 
 @kernel
@@ -593,30 +634,41 @@ def fluid_velocity_gradient(pos, vel, kind, indptr, indices, re, walls, out):
     zero for non-fluid particles, with d or fewer neighbours, and where the moment matrix is
     ill-conditioned (det below 1e-3 of (trace/d)^d)."""
     n, d = pos.shape
-    for i in nb.prange(n):
-        for a in range(d):
-            for b in range(d):
-                out[i, a, b] = 0.0
-        if kind[i] != FLUID:
-            continue
-        moment = np.zeros((d, d))
-        grad = np.zeros((d, d))
-        count = _velocity_moments(pos, vel, kind, i, indptr, indices, re, False, walls, moment,
-                                  grad)
-        if count <= d:
-            continue
-        tr = 0.0
-        for a in range(d):
-            tr += moment[a, a]
+    for c in nb.prange((n + SCRATCH_BLOCK - 1) // SCRATCH_BLOCK):
+        moment = np.empty((d, d))
+        grad = np.empty((d, d))
         corr = np.empty((d, d))
-        if abs(small_inverse(moment, corr)) <= 1e-3 * (tr / d) ** d:
-            continue
-        for a in range(d):
-            for b in range(d):
-                s = 0.0
-                for c in range(d):
-                    s += grad[a, c] * corr[c, b]
-                out[i, a, b] = s
+        for i in range(c * SCRATCH_BLOCK, min(n, (c + 1) * SCRATCH_BLOCK)):
+            for a in range(d):
+                for b in range(d):
+                    out[i, a, b] = 0.0
+            if kind[i] != FLUID:
+                continue
+            sums = velocity_moment_sums(pos, vel, kind, i, indptr, indices, re, False, walls)
+            if sums[0] <= d:
+                continue
+            unpack_matrix(sums, 1, moment)
+            unpack_matrix(sums, 10, grad)
+            tr = 0.0
+            for a in range(d):
+                tr += moment[a, a]
+            if abs(small_inverse(moment, corr)) <= 1e-3 * (tr / d) ** d:
+                continue
+            for a in range(d):
+                for b in range(d):
+                    s = 0.0
+                    for e in range(d):
+                        s += grad[a, e] * corr[e, b]
+                    out[i, a, b] = s
+
+
+@nb.njit(cache=True, inline="always")
+def _linear_part(grad, pos, i, j, a):
+    """Component a of (G_i + G_j)/2 r_ij: the difference of a linear field between i and j."""
+    lin = 0.0
+    for b in range(pos.shape[1]):
+        lin += 0.5 * (grad[i, a, b] + grad[j, a, b]) * (pos[j, b] - pos[i, b])
+    return lin
 
 
 @kernel
@@ -634,7 +686,9 @@ def filtered_velocity(pos, vel, kind, grad, indptr, indices, re, n0, epsilon, wa
             out[i, k] = vel[i, k]
         if kind[i] != FLUID:
             continue
-        acc = np.zeros(d)
+        acc0 = 0.0  # sums in scalars (see SHARED_SUMS)
+        acc1 = 0.0
+        acc2 = 0.0
         for m in range(indptr[i], indptr[i + 1]):
             j = indices[m]
             if kind[j] == DUMMY or (kind[j] == WALL and not walls):
@@ -642,13 +696,16 @@ def filtered_velocity(pos, vel, kind, grad, indptr, indices, re, n0, epsilon, wa
             w = weight(np.sqrt(squared_distance(pos, i, j)), re)
             if w == 0.0:
                 continue
-            for a in range(d):
-                lin = 0.0
-                for b in range(d):
-                    lin += 0.5 * (grad[i, a, b] + grad[j, a, b]) * (pos[j, b] - pos[i, b])
-                acc[a] += w * (vel[j, a] - vel[i, a] - lin)
-        for k in range(d):
-            out[i, k] = vel[i, k] + epsilon * acc[k] / n0
+            acc0 += w * (vel[j, 0] - vel[i, 0] - _linear_part(grad, pos, i, j, 0))
+            if d > 1:
+                acc1 += w * (vel[j, 1] - vel[i, 1] - _linear_part(grad, pos, i, j, 1))
+            if d > 2:
+                acc2 += w * (vel[j, 2] - vel[i, 2] - _linear_part(grad, pos, i, j, 2))
+        out[i, 0] = vel[i, 0] + epsilon * acc0 / n0
+        if d > 1:
+            out[i, 1] = vel[i, 1] + epsilon * acc1 / n0
+        if d > 2:
+            out[i, 2] = vel[i, 2] + epsilon * acc2 / n0
 
 
 @kernel
@@ -666,39 +723,51 @@ def shift_particles(pos, vel, kind, count, full_count, grad_u, indptr, indices, 
     exactly. Fluid particles only."""
     n, d = pos.shape
     h = 0.5 * re
-    for i in nb.prange(n):
-        for k in range(d):
-            out[i, k] = 0.0
-        if kind[i] != FLUID:
-            continue
-        speed = 0.0
-        for k in range(d):
-            speed += vel[i, k] * vel[i, k]
-        speed = np.sqrt(speed)
-        if speed == 0.0:
-            continue
-        g = np.zeros(d)
-        for m in range(indptr[i], indptr[i + 1]):
-            j = indices[m]
-            r2 = squared_distance(pos, i, j)
-            if r2 == 0.0 or r2 >= re * re:
+    for c in nb.prange((n + SCRATCH_BLOCK - 1) // SCRATCH_BLOCK):
+        g = np.empty(d)
+        for i in range(c * SCRATCH_BLOCK, min(n, (c + 1) * SCRATCH_BLOCK)):
+            for k in range(d):
+                out[i, k] = 0.0
+            if kind[i] != FLUID:
                 continue
-            f = re / (r2 * np.sqrt(r2))
+            speed = 0.0
             for k in range(d):
-                g[k] += f * (pos[j, k] - pos[i, k])
-        scale = -coefficient * h * speed * dt / n0
-        for k in range(d):
-            out[i, k] = scale * g[k]
-        if count[i] < full_count:
-            norm = 0.0
+                speed += vel[i, k] * vel[i, k]
+            speed = np.sqrt(speed)
+            if speed == 0.0:
+                continue
+            g0 = 0.0  # sums in scalars (see SHARED_SUMS)
+            g1 = 0.0
+            g2 = 0.0
+            for m in range(indptr[i], indptr[i + 1]):
+                j = indices[m]
+                r2 = squared_distance(pos, i, j)
+                if r2 == 0.0 or r2 >= re * re:
+                    continue
+                f = re / (r2 * np.sqrt(r2))
+                g0 += f * (pos[j, 0] - pos[i, 0])
+                if d > 1:
+                    g1 += f * (pos[j, 1] - pos[i, 1])
+                if d > 2:
+                    g2 += f * (pos[j, 2] - pos[i, 2])
+            g[0] = g0
+            if d > 1:
+                g[1] = g1
+            if d > 2:
+                g[2] = g2
+            scale = -coefficient * h * speed * dt / n0
             for k in range(d):
-                norm += g[k] * g[k]
-            if norm > 0.0:
-                dot = 0.0
+                out[i, k] = scale * g[k]
+            if count[i] < full_count:
+                norm = 0.0
                 for k in range(d):
-                    dot += out[i, k] * g[k]
-                for k in range(d):
-                    out[i, k] -= dot * g[k] / norm
+                    norm += g[k] * g[k]
+                if norm > 0.0:
+                    dot = 0.0
+                    for k in range(d):
+                        dot += out[i, k] * g[k]
+                    for k in range(d):
+                        out[i, k] -= dot * g[k] / norm
     for i in nb.prange(n):
         if kind[i] != FLUID:
             continue
@@ -735,7 +804,9 @@ def centroid_deviation(pos, indptr, indices, re, out):
     """|sigma_i| with sigma_i = sum_j w_ij (r_j - r_i) / sum_j w_ij (Tsukamoto et al. 2016, NPCD)."""
     n, d = pos.shape
     for i in nb.prange(n):
-        acc = np.zeros(d)
+        acc0 = 0.0  # sums in scalars (see SHARED_SUMS)
+        acc1 = 0.0
+        acc2 = 0.0
         total = 0.0
         for m in range(indptr[i], indptr[i + 1]):
             j = indices[m]
@@ -743,13 +814,53 @@ def centroid_deviation(pos, indptr, indices, re, out):
             if w == 0.0:
                 continue
             total += w
-            for k in range(d):
-                acc[k] += w * (pos[j, k] - pos[i, k])
+            acc0 += w * (pos[j, 0] - pos[i, 0])
+            if d > 1:
+                acc1 += w * (pos[j, 1] - pos[i, 1])
+            if d > 2:
+                acc2 += w * (pos[j, 2] - pos[i, 2])
         s = 0.0
         if total > 0.0:
-            for k in range(d):
-                s += (acc[k] / total) ** 2
+            s += (acc0 / total) ** 2
+            if d > 1:
+                s += (acc1 / total) ** 2
+            if d > 2:
+                s += (acc2 / total) ** 2
         out[i] = np.sqrt(s)
+
+
+@nb.njit(cache=True)
+def corrected_gradient_sums(pos, pressure, ref_i, kind, indptr, indices, re, i):
+    """The pair sums of the GC gradient of particle i: (raw_0..2, moment row by row as 3 x 3),
+    raw = sum_j (P_j - ref_i) w r_ij / r^2 and moment = sum_j w r_ij (x) r_ij / r^2 over
+    non-dummy neighbours (zeros past d). Sums in scalars (see SHARED_SUMS; d <= 3)."""
+    d = pos.shape[1]
+    q0 = q1 = q2 = 0.0
+    m00 = m01 = m02 = m10 = m11 = m12 = m20 = m21 = m22 = 0.0
+    for m in range(indptr[i], indptr[i + 1]):
+        j = indices[m]
+        w, r2 = non_dummy_weight(pos, kind, re, i, j)
+        if w == 0.0:
+            continue
+        f = (pressure[j] - ref_i) * w / r2
+        r0 = pos[j, 0] - pos[i, 0]
+        q0 += f * r0
+        m00 += w * r0 * r0 / r2
+        if d > 1:
+            r1 = pos[j, 1] - pos[i, 1]
+            q1 += f * r1
+            m01 += w * r0 * r1 / r2
+            m10 += w * r1 * r0 / r2
+            m11 += w * r1 * r1 / r2
+            if d > 2:
+                r_2 = pos[j, 2] - pos[i, 2]
+                q2 += f * r_2
+                m02 += w * r0 * r_2 / r2
+                m12 += w * r1 * r_2 / r2
+                m20 += w * r_2 * r0 / r2
+                m21 += w * r_2 * r1 / r2
+                m22 += w * r_2 * r_2 / r2
+    return q0, q1, q2, m00, m01, m02, m10, m11, m12, m20, m21, m22
 
 
 @nb.njit(cache=True, inline="always")
@@ -759,20 +870,22 @@ def corrected_gradient_at(pos, pressure, ref_i, kind, indptr, indices, re, n0, m
     :func:`corrected_pressure_gradient`); ``moment``, ``corr`` (d x d) and ``raw`` (d) are
     scratch. Shared with the GPU step, which passes local arrays."""
     d = pos.shape[1]
-    for a in range(d):
-        raw[a] = 0.0
-        for b in range(d):
-            moment[a, b] = 0.0
-    for m in range(indptr[i], indptr[i + 1]):
-        j = indices[m]
-        w, r2 = non_dummy_weight(pos, kind, re, i, j)
-        if w == 0.0:
-            continue
-        f = (pressure[j] - ref_i) * w / r2
-        for a in range(d):
-            raw[a] += f * (pos[j, a] - pos[i, a])
-            for b in range(d):
-                moment[a, b] += w * (pos[j, a] - pos[i, a]) * (pos[j, b] - pos[i, b]) / r2
+    sums = corrected_gradient_sums(pos, pressure, ref_i, kind, indptr, indices, re, i)
+    # Unpacked with constant indices (the GPU's tuples take no runtime index).
+    raw[0] = sums[0]
+    moment[0, 0] = sums[3]
+    if d > 1:
+        raw[1] = sums[1]
+        moment[0, 1] = sums[4]
+        moment[1, 0] = sums[6]
+        moment[1, 1] = sums[7]
+    if d > 2:
+        raw[2] = sums[2]
+        moment[0, 2] = sums[5]
+        moment[1, 2] = sums[8]
+        moment[2, 0] = sums[9]
+        moment[2, 1] = sums[10]
+        moment[2, 2] = sums[11]
     for a in range(d):
         for b in range(d):
             moment[a, b] /= n0
@@ -797,10 +910,14 @@ def corrected_pressure_gradient(pos, pressure, reference, kind, indptr, indices,
     (P_j - P_ref,i)/r_ij^2 w_ij C_i r_ij. On a full lattice C = d I (the standard model);
     a particle whose moment matrix is near singular (too few neighbours) falls back to d I."""
     n, d = pos.shape
-    for i in nb.prange(n):
-        for k in range(d):
-            out[i, k] = 0.0
-        if kind[i] != FLUID:
-            continue
-        corrected_gradient_at(pos, pressure, reference[i], kind, indptr, indices, re, n0,
-                              np.empty((d, d)), np.empty((d, d)), np.empty(d), out, i)
+    for c in nb.prange((n + SCRATCH_BLOCK - 1) // SCRATCH_BLOCK):
+        moment = np.empty((d, d))
+        corr = np.empty((d, d))
+        raw = np.empty(d)
+        for i in range(c * SCRATCH_BLOCK, min(n, (c + 1) * SCRATCH_BLOCK)):
+            for k in range(d):
+                out[i, k] = 0.0
+            if kind[i] != FLUID:
+                continue
+            corrected_gradient_at(pos, pressure, reference[i], kind, indptr, indices, re, n0,
+                                  moment, corr, raw, out, i)

@@ -58,8 +58,10 @@ non_dummy_weight = device_twin(ops.non_dummy_weight, squared_distance=squared_di
 minimum_pressure_at = device_twin(ops.minimum_pressure_at, squared_distance=squared_distance)
 pair_gradient_sum_at = device_twin(ops.pair_gradient_sum_at,
                                    non_dummy_weight=non_dummy_weight)
+corrected_gradient_sums = device_twin(ops.corrected_gradient_sums,
+                                      non_dummy_weight=non_dummy_weight)
 corrected_gradient_at = device_twin(ops.corrected_gradient_at,
-                                    non_dummy_weight=non_dummy_weight,
+                                    corrected_gradient_sums=corrected_gradient_sums,
                                     small_inverse=small_inverse)
 row_entries_at = device_twin(assembly.row_entries_at, squared_distance=squared_distance)
 density_and_count_at = device_twin(ops.density_and_count_at,
