@@ -18,8 +18,14 @@ from mpsflow.simulation import Simulation
 
 
 def time_preset(preset: str, spacing: float, steps: int, warmup: int = 3) -> dict:
+    import numba
+
     case = dam_break_case(preset, spacing, end_time=10.0)
-    stepper = Simulation(case).stepper
+    sim = Simulation(case)
+    # Simulation.run sets Numba's thread count; stepping directly must too, or the kernels run
+    # on every core whatever MPSFLOW_THREADS says (this script did before 2026-12-24).
+    numba.set_num_threads(sim.threads)
+    stepper = sim.stepper
     for _ in range(warmup):
         stepper.step()
     for key in stepper.timings:

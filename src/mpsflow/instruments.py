@@ -32,8 +32,8 @@ COUNT_RADIUS = 2.1
 def fluid_neighbour_count(pos, kind, indptr, indices, re, out, enough=2 ** 31 - 1):
     """Fluid neighbours within re of each fluid particle, counted up to ``enough``: the
     instruments only ask whether a particle has ``min_neighbours`` of them, and a count that
-    stops there reads the same (79 against 25 us at 4,640 particles, one thread, measured
-    here)."""
+    stops there reads the same (25 against 80 us at 4,640 particles, one thread,
+    benchmarks/pair_loop_forms.py)."""
     n = pos.shape[0]
     for i in nb.prange(n):
         c = 0

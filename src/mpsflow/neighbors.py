@@ -181,9 +181,10 @@ def _scan_pairs_once(pos, origin, inv_h, dims, start, order, offsets, r2):
             if c < 0:
                 continue
             # Branch-free append: write every candidate, keep it by advancing m only when it
-            # is a neighbour. Whether a candidate is within the radius follows no pattern, so a
-            # branch on it is mispredicted often; this way the scan ran in 120 instead of
-            # 183 us per rebuild of the 584-particle dam break (measured here, in the run).
+            # is a neighbour. In a run, whether a candidate is within the radius follows no
+            # learnt pattern, so a branch on it is often mispredicted: with the branch a
+            # rebuild took 186 against 129 us at 584 particles and 1.60 against 1.10 ms at
+            # 4,640 (benchmarks/pair_loop_forms.py, timed inside runs).
             for s in range(start[c], start[c + 1]):
                 j = order[s]
                 dist2 = 0.0
@@ -241,8 +242,8 @@ class NeighborList:
 @nb.njit(cache=True)
 def _bounds(pos):
     """(lowest, highest coordinate per axis, all finite) in one pass: pos.min(axis=0) and
-    pos.max(axis=0) reduce a (N, d) array slowly (188 us of a rebuild's 810 at 4,640
-    particles, measured here)."""
+    pos.max(axis=0) reduce a (N, d) array slowly (190 against 10 us at 4,640 particles,
+    benchmarks/pair_loop_forms.py)."""
     n, d = pos.shape
     lo = np.full(d, np.inf)
     hi = np.full(d, -np.inf)

@@ -106,13 +106,14 @@ def kernel(fn=None, **options):
 
 PARALLEL = False  # the variants see their own value (see Kernel)
 
-# SHARED_SUMS. The per-particle pair sums of the hot kernels (viscous term, pressure gradient)
-# are plain compiled functions that keep their sums in scalars and return them, and the kernel
-# stores them. Two other forms were slower, for the same additions in the same order (so the
-# same bits), measured here on the P-hat gradient at 584 particles, one thread: a helper
-# inlined by Numba (inline="always") that adds into out[i, k] took 25.2 us, the same helper
-# returning its sums 24.5 us, and this form 17.5 us (16.1 us with the loop written into the
-# kernel); at 4,640 particles the inlined helper took 403 us against 262 us written in.
+# SHARED_SUMS. The per-particle pair sums of the hot kernels (viscous term, pressure gradients,
+# velocity moments) are plain compiled functions that keep their sums in scalars and return
+# them, and the kernel stores them. A helper inlined by Numba (inline="always") that adds into
+# out[i, k] or a small matrix, for the same additions in the same order (so the same bits),
+# was the slower: the P-hat gradient took 26.6 against 18.5 us at 584 particles and 427
+# against 281 us at 4,640, one thread (benchmarks/pair_loop_forms.py). Numba's inlining of a
+# helper that writes arrays inside a pair loop costs that much; helpers returning scalars (the
+# weight, the distance) inline well.
 
 
 @nb.njit(cache=True, inline="always")
@@ -555,9 +556,10 @@ def unpack_matrix(sums, first, out):
             out[a, b] = sums[first + 3 * a + b]
 
 
-# Kernels with small per-particle matrices take their scratch once per block of particles
-# (np.empty per particle costs an allocation each: 14 % of fluid_velocity_gradient at 4,640
-# particles, measured here).
+# Kernels with small per-particle matrices take their scratch once per block of particles:
+# np.zeros per particle is an allocation each. With the sums in scalars (SHARED_SUMS) the
+# velocity gradient of the consistent preset took 657 against 938 us at 4,640 particles
+# (benchmarks/pair_loop_forms.py).
 SCRATCH_BLOCK = 256
 
 

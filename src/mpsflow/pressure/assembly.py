@@ -157,9 +157,9 @@ def _fill_rows_once(pos, kind, surface, row_of, particle, indptr, indices, re, c
     (the caller then counts first). The test is on the row's bound, 1 + its neighbour count,
     so the loop over the pairs has none.
 
-    The row body is :func:`_fill_rows`'s, written out again: shared through an inlined
-    helper, both kernels ran 2.2-2.8 times slower (16.6 against 46.5 us at 584 particles,
-    measured here), because the compiled pair loop then lost its optimisations."""
+    The row body is :func:`_fill_rows`'s, written out again: shared through a row helper
+    inlined by Numba, the one pass took 46 against 16 us at 584 particles and 512 against
+    205 us at 4,640 (``benchmarks/pair_loop_forms.py``; see operators.SHARED_SUMS)."""
     nrow = particle.shape[0]
     re2 = re * re
     cap = a_col.shape[0]

@@ -173,8 +173,8 @@ def _forward_sweep_from_zero(ptr, idx, val, diag, x, b):
     """The forward hybrid Gauss-Seidel sweep of :func:`_hybrid_gauss_seidel` on an x that is
     zero before it, without the zeroing: only the rows of the same block already swept
     (lo <= j < i) are non-zero then, so only their products are formed. Every term left out
-    is an exact zero, so x gets the same values (16.6 % faster on the finest level of the
-    4,640-particle dam break: 32.8 against 27.0 us, measured here)."""
+    is an exact zero, so x gets the same values (24 against 35 us on the 4,640-particle dam
+    break's matrix, benchmarks/pair_loop_forms.py)."""
     n = ptr.shape[0] - 1
     nb_ = _block_count(n)
     if PARALLEL and nb_ > 1:

@@ -469,7 +469,9 @@ def _readme_bench(work: Path, workers: int, root: Path) -> Products:
     for name in ("bench-2d", "bench-3d"):
         path = root / "docs" / "bench" / f"{name}.json"
         rows += json.loads(path.read_text())
-    return Products(blocks={("README.md", "readme-bench"): bench_table(rows)})
+    table = bench_table(rows)
+    return Products(blocks={("README.md", "readme-bench"): table,
+                            ("docs/speed.md", "readme-bench"): table})
 
 
 BENCH_VOLATILE = ("ms/step", "µs per particle-step", "peak RSS [MB]", "bytes/particle",
@@ -564,9 +566,9 @@ TARGETS: dict[str, Target] = {t.name: t for t in [
            _bench("bench-3d", ["3d:0.01", "3d-1m"], 10, 2), "tens of minutes",
            volatile=BENCH_VOLATILE, files=("docs/bench/bench-3d.json", "docs/bench/bench-3d.md")),
     Target("readme-bench", "python -m mpsflow.studies.docs --only readme-bench (from "
-           "docs/bench/bench-2d.json and bench-3d.json)", ("README.md",), _readme_bench,
-           "under a second (no run)", checked=True, volatile=BENCH_VOLATILE,
-           blocks=(("README.md", "readme-bench"),)),
+           "docs/bench/bench-2d.json and bench-3d.json)", ("README.md", "docs/speed.md"),
+           _readme_bench, "under a second (no run)", checked=True, volatile=BENCH_VOLATILE,
+           blocks=(("README.md", "readme-bench"), ("docs/speed.md", "readme-bench"))),
     Target("bench-mpi", "python benchmarks/mpi_scaling.py --size 1m --ranks 1,2 --out OUT",
            (), _bench_mpi, "about 2 min (a million particles on 1, then 2 ranks)",
            volatile=SCALING_VOLATILE,
@@ -627,8 +629,9 @@ HAND_WRITTEN: dict[str, str] = {
     "docs/robustness.md": "exit codes and checkpoint rules; the memory table is what "
                           "`python benchmarks/memory_soak.py` printed (100,000 steps, not a "
                           "target yet)",
-    "docs/speed.md": "owned by the speed work; its tables quote docs/bench/ (targets bench-2d, "
-                     "bench-3d) and the commands listed beside them; no markers yet",
+    "docs/speed.md (prose and its other tables)": "owned by the speed work; the benchmark "
+                     "table is target readme-bench, the others quote docs/bench/mpsbasic and "
+                     "the commands listed beside them",
     "docs/3d.md (109k run, MARIN 3D)": "the 109,346-particle run (22 min on 2 threads), the "
                                        "MARIN source table, and the MARIN 3D level and "
                                        "ensemble tables (mpsflow validate --cases marin-3d "
