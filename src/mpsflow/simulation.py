@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import os
 import time as _time
@@ -58,11 +59,14 @@ def prepare_output_dir(path: Path, force: bool) -> Path:
 PARALLEL_MIN_PARTICLES = 20_000
 
 
+@functools.lru_cache(maxsize=None)
 def release_freed_memory_promptly() -> None:
     """Ask glibc to serve every allocation above 1 MiB from its own mapping, returned to the
     system when freed. By default the threshold grows with the largest block freed so far,
     and the large temporaries of a multigrid setup then stay in the process heap: at a million
-    particles that kept about 400 MB more resident after each rebuild. No effect elsewhere."""
+    particles that kept about 400 MB more resident after each rebuild. No effect elsewhere.
+    Once per process: finding libc took 1-1.5 ms of every run, which each small case of a sweep
+    paid."""
     import ctypes
     import ctypes.util
 
