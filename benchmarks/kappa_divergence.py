@@ -3,7 +3,8 @@ spacing and in wide columns (issue 13): the growth of the step-to-step pressure 
 per scheme variant, and the PPE's spectrum that sets it.
 
     MPSFLOW_THREADS=1 python benchmarks/kappa_divergence.py --column wide --spacing 0.003125 \
-        --steps 40 [--set scheme.compressibility=0.45e-9] [--dt-factor 0.5] [--spectrum]
+        --steps 40 [--preset NAME] [--set scheme.compressibility=0.45e-9] [--dt-factor 0.5] \
+        [--spectrum]
 
 ``--column paper`` is the built-in dam break (its column, 0.25 m x 0.5 m); ``wide`` the
 benchmark's million-particle column (2.5 m x 0.625 m in an 8 m tank, as `mpsflow bench`
@@ -38,14 +39,14 @@ COLUMNS = {"paper": {}, "wide": {k: v for k, v in MILLION.items()
 
 
 def column_case(column: str, spacing: float, steps: int, dt_factor: float, changes: dict,
-                seed: int = 0):
+                seed: int = 0, preset: str | None = None):
     dt = paper_courant_dt(spacing) * dt_factor
     member = {"particles.perturbation": ENSEMBLE_PERTURBATION, "particles.seed": seed} \
         if seed else {}
     case = load_case("dam-break", {**COLUMNS[column], **member, "particles.spacing": spacing,
                                    "time.dt": dt, "time.end_time": steps * dt,
                                    "output.vtu": False, "output.hdf5": False,
-                                   "output.figures": False})
+                                   "output.figures": False}, preset=preset)
     return with_scheme(case, changes)
 
 
@@ -84,12 +85,14 @@ def main() -> int:
     parser.add_argument("--every", type=int, default=5)
     parser.add_argument("--set", action="append", default=[], metavar="scheme.KEY=VALUE")
     parser.add_argument("--spectrum", action="store_true")
+    parser.add_argument("--preset", default=None, help="a scheme preset in place of the "
+                        "case's scheme (as mpsflow run --preset); --set applies on top")
     parser.add_argument("--seed", type=int, default=0, help="> 0: an ensemble member, the "
                         "fluid moved by up to 1e-6 l0 first (particles.perturbation)")
     args = parser.parse_args()
     try:
         case = column_case(args.column, args.spacing, args.steps, args.dt_factor,
-                           scheme_changes(args.set), args.seed)
+                           scheme_changes(args.set), args.seed, args.preset)
     except CaseError as err:
         raise SystemExit(f"error: {err}")
     from mpsflow.simulation import Simulation

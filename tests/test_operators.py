@@ -87,6 +87,32 @@ def test_neighbor_list_matches_brute_force(dim, radius):
     assert np.all(np.diff(nl.indptr) >= 0)
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_neighbor_list_is_the_same_sorted_list_on_one_and_two_threads(threads):
+    """The one-thread scan (one pass, branch-free append) and the two-pass parallel scan give
+    the brute-force pairs, each row in ascending order; a non-finite position is refused."""
+    import numba
+
+    from mpsflow.errors import SimulationError
+
+    rng = np.random.default_rng(77)
+    pos = rng.random((700, 2)) * [1.0, 0.4]
+    before = numba.get_num_threads()
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    try:
+        nl = build_neighbor_list(pos, 0.05)
+        bad = pos.copy()
+        bad[5, 1] = np.nan
+        with pytest.raises(SimulationError, match="non-finite particle position"):
+            build_neighbor_list(bad, 0.05)
+    finally:
+        numba.set_num_threads(before)
+    assert set(csr_pairs(nl.indptr, nl.indices)) == brute_pairs(pos, 0.05)
+    for i in range(pos.shape[0]):
+        row = nl.indices[nl.indptr[i]:nl.indptr[i + 1]]
+        assert np.all(np.diff(row.astype(np.int64)) > 0)
+
+
 def test_neighbor_list_on_lattice_with_cell_aligned_points():
     # Points exactly on cell faces (spacing l0, search radius 2.1 l0) and a stretched box.
     pos, _ = lattice((25, 7))
