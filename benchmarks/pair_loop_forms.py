@@ -10,7 +10,8 @@ What it times (microseconds per call, the least of two rounds of ``--repeat`` ca
 * the P-hat pressure gradient: the pair sum as a plain compiled function returning its sums
   (today) against a Numba-inlined helper (``inline="always"``) adding into out[i, k];
 * the PPE rows: today's one-pass fill and the counting pass + fill, against one row helper
-  shared by both through ``inline="always"``;
+  shared by both through ``inline="always"``, and the counting pass against the same count
+  through the inlined ``row_entries_at`` (the GPU step's helper);
 * the velocity gradient of the velocity filter (``--preset consistent`` state): scalar sums
   and scratch per block of particles against np.zeros per particle and an inlined helper
   adding into the matrices;
@@ -115,6 +116,15 @@ def old_fill_rows(pos, kind, surface, row_of, particle, indptr, indices, re, coe
         _old_fill_row(pos, kind, surface, row_of, indptr, indices, re, re * re, coef,
                       diag_extra, dirichlet_diag, reached, r, particle[r], a_ptr[r], a_col,
                       a_val)
+
+
+@nb.njit
+def old_row_counts(pos, surface, row_of, particle, indptr, indices, re):
+    counts = np.zeros(particle.shape[0], dtype=np.int32)
+    for r in range(particle.shape[0]):
+        counts[r] = A.row_entries_at(pos, surface, row_of, indptr, indices, re * re,
+                                     particle[r])
+    return counts
 
 
 @nb.njit(inline="always")
@@ -289,6 +299,11 @@ def main() -> None:
     rows.append(("PPE rows: one pass (vs shared inlined row helper)", t_once, t_old, same))
     rows.append(("PPE rows: counting pass + fill (vs shared inlined row helper)", t_two, t_old,
                  same))
+    cargs_rows = (fpos, fsurf, row_of, particle, indptr, indices, re)
+    rows.append(("PPE row counts (vs the inlined row_entries_at)",
+                 best_of(lambda: A._row_counts(*cargs_rows), args.repeat),
+                 best_of(lambda: old_row_counts(*cargs_rows), args.repeat),
+                 np.array_equal(A._row_counts(*cargs_rows), old_row_counts(*cargs_rows))))
 
     # the V-cycle's pre-smoothing sweep on the finest level, from x = 0
     from mpsflow.pressure import multigrid as MG

@@ -95,11 +95,24 @@ def row_entries_at(pos, surface, row_of, indptr, indices, re2, i):
 
 @kernel
 def _row_counts(pos, surface, row_of, particle, indptr, indices, re):
+    """The entries of each row, :func:`row_entries_at`'s count written out in the loop: called
+    through the inlined helper the count took 257 against 92 us at 4,640 particles, one thread
+    (``benchmarks/pair_loop_forms.py``); the GPU step keeps the helper."""
     nrow = particle.shape[0]
     re2 = re * re
     counts = np.zeros(nrow, dtype=np.int32)
     for r in nb.prange(nrow):
-        counts[r] = row_entries_at(pos, surface, row_of, indptr, indices, re2, particle[r])
+        i = particle[r]
+        c = 1
+        if surface[i] == 0:
+            for m in range(indptr[i], indptr[i + 1]):
+                j = indices[m]
+                if row_of[j] < 0 or surface[j] != 0:
+                    continue
+                r2 = squared_distance(pos, i, j)
+                if r2 > 0.0 and r2 < re2:  # the test of row_entries_at and _fill_rows
+                    c += 1
+        counts[r] = c
     return counts
 
 
