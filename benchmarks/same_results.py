@@ -7,6 +7,14 @@
     python benchmarks/same_results.py --compare old.npz new.npz
 
 Used for the geometry rewrite: both runs were identical (maximum difference 0.0).
+
+    python benchmarks/same_results.py SRC out.npz --schemes
+
+adds every preset on the dam break (0.06 s), `consistent` in 3D (hydrostatic-3d 0.02 s,
+dam-break-3d at l0 = 0.025 m for 0.01 s) and the gradient and surface options no preset uses
+(cmps, symmetric, corrected with the filter on the walls, centroid surface), velocities
+included. Used for the fixed-cost work of 2026-12-24: identical to d2abc66 on 1 and 2
+threads.
 """
 
 import sys
@@ -14,19 +22,33 @@ import sys
 import numpy as np
 
 
-def run(source: str, out: str) -> None:
+def run(source: str, out: str, schemes: bool = False) -> None:
     sys.path.insert(0, source)
-    from mpsflow.config import load_case
+    from mpsflow.config import PRESETS, load_case
     from mpsflow.simulation import Simulation
 
+    runs = [("dam-break", {"time.end_time": 0.3}, None, "dam-break"),
+            ("marin-3d", {"time.end_time": 0.05}, None, "marin-3d")]
+    if schemes:
+        runs += [("dam-break", {"time.end_time": 0.06}, p, f"dam-break-{p}") for p in PRESETS]
+        runs += [("hydrostatic-3d", {"time.end_time": 0.02}, "consistent", "hydrostatic-3d"),
+                 ("dam-break-3d", {"time.end_time": 0.01, "particles.spacing": 0.025},
+                  "consistent", "dam-break-3d")]
+        options = [{"scheme.gradient": "cmps"}, {"scheme.gradient": "symmetric"},
+                   {"scheme.gradient": "corrected", "scheme.velocity_filter": 0.1,
+                    "scheme.filter_walls": True},
+                   {"scheme.surface_detection": "centroid"}]
+        runs += [("dam-break", {**o, "time.end_time": 0.06}, None, f"option-{k}")
+                 for k, o in enumerate(options)]
     arrays = {}
-    for name, overrides in (("dam-break", {"time.end_time": 0.3}),
-                            ("marin-3d", {"time.end_time": 0.05})):
-        sim = Simulation(load_case(name, {**overrides, "output.figures": False}))
+    for name, overrides, preset, label in runs:
+        sim = Simulation(load_case(name, {**overrides, "output.figures": False}, preset=preset))
         sim.run()
         order = np.argsort(sim.particles.ids)
-        arrays[f"{name}_position"] = sim.particles.position[order]
-        arrays[f"{name}_pressure_raw"] = sim.particles.pressure_raw[order]
+        arrays[f"{label}_position"] = sim.particles.position[order]
+        arrays[f"{label}_pressure_raw"] = sim.particles.pressure_raw[order]
+        if schemes:
+            arrays[f"{label}_velocity"] = sim.particles.velocity[order]
     np.savez(out, **arrays)
 
 
@@ -41,4 +63,4 @@ if __name__ == "__main__":
     if sys.argv[1] == "--compare":
         compare(sys.argv[2], sys.argv[3])
     else:
-        run(sys.argv[1], sys.argv[2])
+        run(sys.argv[1], sys.argv[2], "--schemes" in sys.argv[3:])
