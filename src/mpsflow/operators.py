@@ -106,6 +106,23 @@ def kernel(fn=None, **options):
 
 PARALLEL = False  # the variants see their own value (see Kernel)
 
+# TEAMS. Kernels that work on fluid particles only deal the particles to TEAMS teams in
+# blocks of TEAM_BLOCK, round-robin (team t takes blocks t, t + TEAMS, ...), and the threads
+# share the teams, rather than each thread taking one contiguous range: the cases list the
+# fluid first, and in the 3D dam break its 31,250 fluid particles are all in the first half of
+# the 109,346, so with two contiguous halves one thread did all the work (the viscous term and
+# the P-hat gradient took as long on two threads as on one). Each particle is still computed
+# by one thread alone, in the same way, so the results do not change. The serial variants
+# take the blocks in order (one team).
+TEAMS = 64
+TEAM_BLOCK = 512
+
+
+@nb.njit(cache=True, inline="always")
+def team_count(parallel, n):
+    """(teams, blocks): TEAMS in the parallel variants, 1 in the serial ones."""
+    return (TEAMS if parallel else 1), (n + TEAM_BLOCK - 1) // TEAM_BLOCK
+
 # SHARED_SUMS. The per-particle pair sums of the hot kernels (viscous term, pressure gradients,
 # velocity moments) are plain compiled functions that keep their sums in scalars and return
 # them, and the kernel stores them. A helper inlined by Numba (inline="always") that adds into
@@ -269,14 +286,17 @@ def viscous_gravity_acceleration(pos, vel, kind, indptr, indices, re, n0, lam, n
     """
     n, d = pos.shape
     coef = nu * 2.0 * d / (n0 * lam)
-    for i in nb.prange(n):
-        for k in range(d):
-            out[i, k] = 0.0
-        if kind[i] != FLUID:
-            continue
-        store_sums(out, i, viscous_sum_at(pos, vel, indptr, indices, re, coef, i))
-        for k in range(d):
-            out[i, k] += gravity[k]
+    teams, blocks = team_count(PARALLEL, n)  # see TEAMS
+    for t in nb.prange(teams):
+        for blk in range(t, blocks, teams):
+            for i in range(blk * TEAM_BLOCK, min(n, (blk + 1) * TEAM_BLOCK)):
+                for k in range(d):
+                    out[i, k] = 0.0
+                if kind[i] != FLUID:
+                    continue
+                store_sums(out, i, viscous_sum_at(pos, vel, indptr, indices, re, coef, i))
+                for k in range(d):
+                    out[i, k] += gravity[k]
 
 
 @kernel
@@ -306,10 +326,16 @@ def collide(pos, vel, kind, indptr, indices, distance, restitution, dt):
     hits = 0
     # Each particle changes only its own velocity and reads its partners' old ones, so the
     # particles are independent.
-    for i in nb.prange(n):
-        if kind[i] != FLUID:
-            continue
-        hits += collide_at(pos, vel, old, indptr, indices, distance, restitution, i)
+    teams, blocks = team_count(PARALLEL, n)  # see TEAMS
+    for t in nb.prange(teams):
+        team_hits = 0
+        for blk in range(t, blocks, teams):
+            for i in range(blk * TEAM_BLOCK, min(n, (blk + 1) * TEAM_BLOCK)):
+                if kind[i] != FLUID:
+                    continue
+                team_hits += collide_at(pos, vel, old, indptr, indices, distance, restitution,
+                                        i)
+        hits += team_hits
     for i in nb.prange(n):
         if kind[i] != FLUID:
             continue
@@ -414,16 +440,19 @@ def _pair_pressure_gradient(pos, pressure, reference, kind, indptr, indices, re,
     n, d = pos.shape
     coef = d / n0
     re2 = re * re
-    for i in nb.prange(n):
-        for k in range(d):
-            out[i, k] = 0.0
-        if kind[i] != FLUID:
-            continue
-        ref_i = reference[i]
-        if own_minimum:
-            ref_i = minimum_pressure_at(pos, pressure, kind, indptr, indices, re2, i)
-        store_sums(out, i, pair_gradient_sum_at(pos, pressure, ref_i, reference, kind, indptr,
-                                                indices, re, coef, symmetric, i))
+    teams, blocks = team_count(PARALLEL, n)  # see TEAMS
+    for t in nb.prange(teams):
+        for blk in range(t, blocks, teams):
+            for i in range(blk * TEAM_BLOCK, min(n, (blk + 1) * TEAM_BLOCK)):
+                for k in range(d):
+                    out[i, k] = 0.0
+                if kind[i] != FLUID:
+                    continue
+                ref_i = reference[i]
+                if own_minimum:
+                    ref_i = minimum_pressure_at(pos, pressure, kind, indptr, indices, re2, i)
+                store_sums(out, i, pair_gradient_sum_at(pos, pressure, ref_i, reference, kind,
+                                                        indptr, indices, re, coef, symmetric, i))
 
 
 @kernel
@@ -556,11 +585,10 @@ def unpack_matrix(sums, first, out):
             out[a, b] = sums[first + 3 * a + b]
 
 
-# Kernels with small per-particle matrices take their scratch once per block of particles:
+# Kernels with small per-particle matrices take their scratch once per team (see TEAMS):
 # np.zeros per particle is an allocation each. With the sums in scalars (SHARED_SUMS) the
 # velocity gradient of the consistent preset took 657 against 938 us at 4,640 particles
 # (benchmarks/pair_loop_forms.py).
-SCRATCH_BLOCK = 256
 
 
 @kernel
@@ -572,27 +600,29 @@ def corrected_velocity_divergence(pos, vel, kind, indptr, indices, re, n0, out):
     C = d I and this is :func:`velocity_divergence`, whose neighbours (every kind) it sums
     over; a moment matrix with det below a tenth of the full lattice's falls back to d I."""
     n, d = pos.shape
-    for c in nb.prange((n + SCRATCH_BLOCK - 1) // SCRATCH_BLOCK):
+    teams, blocks = team_count(PARALLEL, n)  # see TEAMS
+    for t in nb.prange(teams):
         moment = np.empty((d, d))
         grad = np.empty((d, d))
         corr = np.empty((d, d))
-        for i in range(c * SCRATCH_BLOCK, min(n, (c + 1) * SCRATCH_BLOCK)):
-            sums = velocity_moment_sums(pos, vel, kind, i, indptr, indices, re, True, True)
-            unpack_matrix(sums, 1, moment)
-            unpack_matrix(sums, 10, grad)
-            for a in range(d):
-                for b in range(d):
-                    moment[a, b] /= n0
-                    grad[a, b] /= n0
-            s = 0.0
-            if abs(small_inverse(moment, corr)) > 0.1 / d ** d:
+        for blk in range(t, blocks, teams):
+            for i in range(blk * TEAM_BLOCK, min(n, (blk + 1) * TEAM_BLOCK)):
+                sums = velocity_moment_sums(pos, vel, kind, i, indptr, indices, re, True, True)
+                unpack_matrix(sums, 1, moment)
+                unpack_matrix(sums, 10, grad)
                 for a in range(d):
                     for b in range(d):
-                        s += grad[a, b] * corr[b, a]
-            else:
-                for a in range(d):
-                    s += d * grad[a, a]
-            out[i] = s
+                        moment[a, b] /= n0
+                        grad[a, b] /= n0
+                s = 0.0
+                if abs(small_inverse(moment, corr)) > 0.1 / d ** d:
+                    for a in range(d):
+                        for b in range(d):
+                            s += grad[a, b] * corr[b, a]
+                else:
+                    for a in range(d):
+                        s += d * grad[a, a]
+                out[i] = s
 
 
 @kernel
@@ -636,32 +666,34 @@ def fluid_velocity_gradient(pos, vel, kind, indptr, indices, re, walls, out):
     zero for non-fluid particles, with d or fewer neighbours, and where the moment matrix is
     ill-conditioned (det below 1e-3 of (trace/d)^d)."""
     n, d = pos.shape
-    for c in nb.prange((n + SCRATCH_BLOCK - 1) // SCRATCH_BLOCK):
+    teams, blocks = team_count(PARALLEL, n)  # see TEAMS
+    for t in nb.prange(teams):
         moment = np.empty((d, d))
         grad = np.empty((d, d))
         corr = np.empty((d, d))
-        for i in range(c * SCRATCH_BLOCK, min(n, (c + 1) * SCRATCH_BLOCK)):
-            for a in range(d):
-                for b in range(d):
-                    out[i, a, b] = 0.0
-            if kind[i] != FLUID:
-                continue
-            sums = velocity_moment_sums(pos, vel, kind, i, indptr, indices, re, False, walls)
-            if sums[0] <= d:
-                continue
-            unpack_matrix(sums, 1, moment)
-            unpack_matrix(sums, 10, grad)
-            tr = 0.0
-            for a in range(d):
-                tr += moment[a, a]
-            if abs(small_inverse(moment, corr)) <= 1e-3 * (tr / d) ** d:
-                continue
-            for a in range(d):
-                for b in range(d):
-                    s = 0.0
-                    for e in range(d):
-                        s += grad[a, e] * corr[e, b]
-                    out[i, a, b] = s
+        for blk in range(t, blocks, teams):
+            for i in range(blk * TEAM_BLOCK, min(n, (blk + 1) * TEAM_BLOCK)):
+                for a in range(d):
+                    for b in range(d):
+                        out[i, a, b] = 0.0
+                if kind[i] != FLUID:
+                    continue
+                sums = velocity_moment_sums(pos, vel, kind, i, indptr, indices, re, False, walls)
+                if sums[0] <= d:
+                    continue
+                unpack_matrix(sums, 1, moment)
+                unpack_matrix(sums, 10, grad)
+                tr = 0.0
+                for a in range(d):
+                    tr += moment[a, a]
+                if abs(small_inverse(moment, corr)) <= 1e-3 * (tr / d) ** d:
+                    continue
+                for a in range(d):
+                    for b in range(d):
+                        s = 0.0
+                        for e in range(d):
+                            s += grad[a, e] * corr[e, b]
+                        out[i, a, b] = s
 
 
 @nb.njit(cache=True, inline="always")
@@ -683,31 +715,34 @@ def filtered_velocity(pos, vel, kind, grad, indptr, indices, re, n0, epsilon, wa
     terms are antisymmetric, so sum_i u_i is kept to round-off; the filter only damps the
     particle-scale part of the velocity. Non-fluid particles keep theirs."""
     n, d = pos.shape
-    for i in nb.prange(n):
-        for k in range(d):
-            out[i, k] = vel[i, k]
-        if kind[i] != FLUID:
-            continue
-        acc0 = 0.0  # sums in scalars (see SHARED_SUMS)
-        acc1 = 0.0
-        acc2 = 0.0
-        for m in range(indptr[i], indptr[i + 1]):
-            j = indices[m]
-            if kind[j] == DUMMY or (kind[j] == WALL and not walls):
-                continue
-            w = weight(np.sqrt(squared_distance(pos, i, j)), re)
-            if w == 0.0:
-                continue
-            acc0 += w * (vel[j, 0] - vel[i, 0] - _linear_part(grad, pos, i, j, 0))
-            if d > 1:
-                acc1 += w * (vel[j, 1] - vel[i, 1] - _linear_part(grad, pos, i, j, 1))
-            if d > 2:
-                acc2 += w * (vel[j, 2] - vel[i, 2] - _linear_part(grad, pos, i, j, 2))
-        out[i, 0] = vel[i, 0] + epsilon * acc0 / n0
-        if d > 1:
-            out[i, 1] = vel[i, 1] + epsilon * acc1 / n0
-        if d > 2:
-            out[i, 2] = vel[i, 2] + epsilon * acc2 / n0
+    teams, blocks = team_count(PARALLEL, n)  # see TEAMS
+    for t in nb.prange(teams):
+        for blk in range(t, blocks, teams):
+            for i in range(blk * TEAM_BLOCK, min(n, (blk + 1) * TEAM_BLOCK)):
+                for k in range(d):
+                    out[i, k] = vel[i, k]
+                if kind[i] != FLUID:
+                    continue
+                acc0 = 0.0  # sums in scalars (see SHARED_SUMS)
+                acc1 = 0.0
+                acc2 = 0.0
+                for m in range(indptr[i], indptr[i + 1]):
+                    j = indices[m]
+                    if kind[j] == DUMMY or (kind[j] == WALL and not walls):
+                        continue
+                    w = weight(np.sqrt(squared_distance(pos, i, j)), re)
+                    if w == 0.0:
+                        continue
+                    acc0 += w * (vel[j, 0] - vel[i, 0] - _linear_part(grad, pos, i, j, 0))
+                    if d > 1:
+                        acc1 += w * (vel[j, 1] - vel[i, 1] - _linear_part(grad, pos, i, j, 1))
+                    if d > 2:
+                        acc2 += w * (vel[j, 2] - vel[i, 2] - _linear_part(grad, pos, i, j, 2))
+                out[i, 0] = vel[i, 0] + epsilon * acc0 / n0
+                if d > 1:
+                    out[i, 1] = vel[i, 1] + epsilon * acc1 / n0
+                if d > 2:
+                    out[i, 2] = vel[i, 2] + epsilon * acc2 / n0
 
 
 @kernel
@@ -725,51 +760,53 @@ def shift_particles(pos, vel, kind, count, full_count, grad_u, indptr, indices, 
     exactly. Fluid particles only."""
     n, d = pos.shape
     h = 0.5 * re
-    for c in nb.prange((n + SCRATCH_BLOCK - 1) // SCRATCH_BLOCK):
+    teams, blocks = team_count(PARALLEL, n)  # see TEAMS
+    for t in nb.prange(teams):
         g = np.empty(d)
-        for i in range(c * SCRATCH_BLOCK, min(n, (c + 1) * SCRATCH_BLOCK)):
-            for k in range(d):
-                out[i, k] = 0.0
-            if kind[i] != FLUID:
-                continue
-            speed = 0.0
-            for k in range(d):
-                speed += vel[i, k] * vel[i, k]
-            speed = np.sqrt(speed)
-            if speed == 0.0:
-                continue
-            g0 = 0.0  # sums in scalars (see SHARED_SUMS)
-            g1 = 0.0
-            g2 = 0.0
-            for m in range(indptr[i], indptr[i + 1]):
-                j = indices[m]
-                r2 = squared_distance(pos, i, j)
-                if r2 == 0.0 or r2 >= re * re:
-                    continue
-                f = re / (r2 * np.sqrt(r2))
-                g0 += f * (pos[j, 0] - pos[i, 0])
-                if d > 1:
-                    g1 += f * (pos[j, 1] - pos[i, 1])
-                if d > 2:
-                    g2 += f * (pos[j, 2] - pos[i, 2])
-            g[0] = g0
-            if d > 1:
-                g[1] = g1
-            if d > 2:
-                g[2] = g2
-            scale = -coefficient * h * speed * dt / n0
-            for k in range(d):
-                out[i, k] = scale * g[k]
-            if count[i] < full_count:
-                norm = 0.0
+        for blk in range(t, blocks, teams):
+            for i in range(blk * TEAM_BLOCK, min(n, (blk + 1) * TEAM_BLOCK)):
                 for k in range(d):
-                    norm += g[k] * g[k]
-                if norm > 0.0:
-                    dot = 0.0
+                    out[i, k] = 0.0
+                if kind[i] != FLUID:
+                    continue
+                speed = 0.0
+                for k in range(d):
+                    speed += vel[i, k] * vel[i, k]
+                speed = np.sqrt(speed)
+                if speed == 0.0:
+                    continue
+                g0 = 0.0  # sums in scalars (see SHARED_SUMS)
+                g1 = 0.0
+                g2 = 0.0
+                for m in range(indptr[i], indptr[i + 1]):
+                    j = indices[m]
+                    r2 = squared_distance(pos, i, j)
+                    if r2 == 0.0 or r2 >= re * re:
+                        continue
+                    f = re / (r2 * np.sqrt(r2))
+                    g0 += f * (pos[j, 0] - pos[i, 0])
+                    if d > 1:
+                        g1 += f * (pos[j, 1] - pos[i, 1])
+                    if d > 2:
+                        g2 += f * (pos[j, 2] - pos[i, 2])
+                g[0] = g0
+                if d > 1:
+                    g[1] = g1
+                if d > 2:
+                    g[2] = g2
+                scale = -coefficient * h * speed * dt / n0
+                for k in range(d):
+                    out[i, k] = scale * g[k]
+                if count[i] < full_count:
+                    norm = 0.0
                     for k in range(d):
-                        dot += out[i, k] * g[k]
-                    for k in range(d):
-                        out[i, k] -= dot * g[k] / norm
+                        norm += g[k] * g[k]
+                    if norm > 0.0:
+                        dot = 0.0
+                        for k in range(d):
+                            dot += out[i, k] * g[k]
+                        for k in range(d):
+                            out[i, k] -= dot * g[k] / norm
     for i in nb.prange(n):
         if kind[i] != FLUID:
             continue
@@ -912,14 +949,16 @@ def corrected_pressure_gradient(pos, pressure, reference, kind, indptr, indices,
     (P_j - P_ref,i)/r_ij^2 w_ij C_i r_ij. On a full lattice C = d I (the standard model);
     a particle whose moment matrix is near singular (too few neighbours) falls back to d I."""
     n, d = pos.shape
-    for c in nb.prange((n + SCRATCH_BLOCK - 1) // SCRATCH_BLOCK):
+    teams, blocks = team_count(PARALLEL, n)  # see TEAMS
+    for t in nb.prange(teams):
         moment = np.empty((d, d))
         corr = np.empty((d, d))
         raw = np.empty(d)
-        for i in range(c * SCRATCH_BLOCK, min(n, (c + 1) * SCRATCH_BLOCK)):
-            for k in range(d):
-                out[i, k] = 0.0
-            if kind[i] != FLUID:
-                continue
-            corrected_gradient_at(pos, pressure, reference[i], kind, indptr, indices, re, n0,
-                                  moment, corr, raw, out, i)
+        for blk in range(t, blocks, teams):
+            for i in range(blk * TEAM_BLOCK, min(n, (blk + 1) * TEAM_BLOCK)):
+                for k in range(d):
+                    out[i, k] = 0.0
+                if kind[i] != FLUID:
+                    continue
+                corrected_gradient_at(pos, pressure, reference[i], kind, indptr, indices, re, n0,
+                                      moment, corr, raw, out, i)
