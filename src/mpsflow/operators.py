@@ -107,7 +107,7 @@ def kernel(fn=None, **options):
 PARALLEL = False  # the variants see their own value (see Kernel)
 
 # TEAMS. Kernels that work on fluid particles only deal the particles to TEAMS teams in
-# blocks of TEAM_BLOCK, round-robin (team t takes blocks t, t + TEAMS, ...), and the threads
+# blocks (team_count), round-robin (team t takes blocks t, t + TEAMS, ...), and the threads
 # share the teams, rather than each thread taking one contiguous range: the cases list the
 # fluid first, and in the 3D dam break its 31,250 fluid particles are all in the first half of
 # the 109,346, so with two contiguous halves one thread did all the work (the viscous term and
@@ -115,13 +115,17 @@ PARALLEL = False  # the variants see their own value (see Kernel)
 # by one thread alone, in the same way, so the results do not change. The serial variants
 # take the blocks in order (one team).
 TEAMS = 64
-TEAM_BLOCK = 512
+TEAM_BLOCK = 512  # the largest block; small sets take smaller ones, 4 or more per team
 
 
 @nb.njit(cache=True, inline="always")
 def team_count(parallel, n):
-    """(teams, blocks): TEAMS in the parallel variants, 1 in the serial ones."""
-    return (TEAMS if parallel else 1), (n + TEAM_BLOCK - 1) // TEAM_BLOCK
+    """(teams, blocks, block size): TEAMS teams in the parallel variants, one in the serial
+    ones. Blocks hold at most TEAM_BLOCK particles and there are at least 4 TEAMS of them, so
+    that every team gets blocks from all over the index range (with fewer blocks than teams
+    the first teams, and so the first thread, would get them all)."""
+    size = min(TEAM_BLOCK, max(1, (n + 4 * TEAMS - 1) // (4 * TEAMS)))
+    return (TEAMS if parallel else 1), (n + size - 1) // size, size
 
 # SHARED_SUMS. The per-particle pair sums of the hot kernels (viscous term, pressure gradients,
 # velocity moments) are plain compiled functions that keep their sums in scalars and return
@@ -286,10 +290,10 @@ def viscous_gravity_acceleration(pos, vel, kind, indptr, indices, re, n0, lam, n
     """
     n, d = pos.shape
     coef = nu * 2.0 * d / (n0 * lam)
-    teams, blocks = team_count(PARALLEL, n)  # see TEAMS
+    teams, blocks, size = team_count(PARALLEL, n)  # see TEAMS
     for t in nb.prange(teams):
         for blk in range(t, blocks, teams):
-            for i in range(blk * TEAM_BLOCK, min(n, (blk + 1) * TEAM_BLOCK)):
+            for i in range(blk * size, min(n, (blk + 1) * size)):
                 for k in range(d):
                     out[i, k] = 0.0
                 if kind[i] != FLUID:
@@ -326,11 +330,11 @@ def collide(pos, vel, kind, indptr, indices, distance, restitution, dt):
     hits = 0
     # Each particle changes only its own velocity and reads its partners' old ones, so the
     # particles are independent.
-    teams, blocks = team_count(PARALLEL, n)  # see TEAMS
+    teams, blocks, size = team_count(PARALLEL, n)  # see TEAMS
     for t in nb.prange(teams):
         team_hits = 0
         for blk in range(t, blocks, teams):
-            for i in range(blk * TEAM_BLOCK, min(n, (blk + 1) * TEAM_BLOCK)):
+            for i in range(blk * size, min(n, (blk + 1) * size)):
                 if kind[i] != FLUID:
                     continue
                 team_hits += collide_at(pos, vel, old, indptr, indices, distance, restitution,
@@ -440,10 +444,10 @@ def _pair_pressure_gradient(pos, pressure, reference, kind, indptr, indices, re,
     n, d = pos.shape
     coef = d / n0
     re2 = re * re
-    teams, blocks = team_count(PARALLEL, n)  # see TEAMS
+    teams, blocks, size = team_count(PARALLEL, n)  # see TEAMS
     for t in nb.prange(teams):
         for blk in range(t, blocks, teams):
-            for i in range(blk * TEAM_BLOCK, min(n, (blk + 1) * TEAM_BLOCK)):
+            for i in range(blk * size, min(n, (blk + 1) * size)):
                 for k in range(d):
                     out[i, k] = 0.0
                 if kind[i] != FLUID:
@@ -600,13 +604,13 @@ def corrected_velocity_divergence(pos, vel, kind, indptr, indices, re, n0, out):
     C = d I and this is :func:`velocity_divergence`, whose neighbours (every kind) it sums
     over; a moment matrix with det below a tenth of the full lattice's falls back to d I."""
     n, d = pos.shape
-    teams, blocks = team_count(PARALLEL, n)  # see TEAMS
+    teams, blocks, size = team_count(PARALLEL, n)  # see TEAMS
     for t in nb.prange(teams):
         moment = np.empty((d, d))
         grad = np.empty((d, d))
         corr = np.empty((d, d))
         for blk in range(t, blocks, teams):
-            for i in range(blk * TEAM_BLOCK, min(n, (blk + 1) * TEAM_BLOCK)):
+            for i in range(blk * size, min(n, (blk + 1) * size)):
                 sums = velocity_moment_sums(pos, vel, kind, i, indptr, indices, re, True, True)
                 unpack_matrix(sums, 1, moment)
                 unpack_matrix(sums, 10, grad)
@@ -666,13 +670,13 @@ def fluid_velocity_gradient(pos, vel, kind, indptr, indices, re, walls, out):
     zero for non-fluid particles, with d or fewer neighbours, and where the moment matrix is
     ill-conditioned (det below 1e-3 of (trace/d)^d)."""
     n, d = pos.shape
-    teams, blocks = team_count(PARALLEL, n)  # see TEAMS
+    teams, blocks, size = team_count(PARALLEL, n)  # see TEAMS
     for t in nb.prange(teams):
         moment = np.empty((d, d))
         grad = np.empty((d, d))
         corr = np.empty((d, d))
         for blk in range(t, blocks, teams):
-            for i in range(blk * TEAM_BLOCK, min(n, (blk + 1) * TEAM_BLOCK)):
+            for i in range(blk * size, min(n, (blk + 1) * size)):
                 for a in range(d):
                     for b in range(d):
                         out[i, a, b] = 0.0
@@ -715,10 +719,10 @@ def filtered_velocity(pos, vel, kind, grad, indptr, indices, re, n0, epsilon, wa
     terms are antisymmetric, so sum_i u_i is kept to round-off; the filter only damps the
     particle-scale part of the velocity. Non-fluid particles keep theirs."""
     n, d = pos.shape
-    teams, blocks = team_count(PARALLEL, n)  # see TEAMS
+    teams, blocks, size = team_count(PARALLEL, n)  # see TEAMS
     for t in nb.prange(teams):
         for blk in range(t, blocks, teams):
-            for i in range(blk * TEAM_BLOCK, min(n, (blk + 1) * TEAM_BLOCK)):
+            for i in range(blk * size, min(n, (blk + 1) * size)):
                 for k in range(d):
                     out[i, k] = vel[i, k]
                 if kind[i] != FLUID:
@@ -760,11 +764,11 @@ def shift_particles(pos, vel, kind, count, full_count, grad_u, indptr, indices, 
     exactly. Fluid particles only."""
     n, d = pos.shape
     h = 0.5 * re
-    teams, blocks = team_count(PARALLEL, n)  # see TEAMS
+    teams, blocks, size = team_count(PARALLEL, n)  # see TEAMS
     for t in nb.prange(teams):
         g = np.empty(d)
         for blk in range(t, blocks, teams):
-            for i in range(blk * TEAM_BLOCK, min(n, (blk + 1) * TEAM_BLOCK)):
+            for i in range(blk * size, min(n, (blk + 1) * size)):
                 for k in range(d):
                     out[i, k] = 0.0
                 if kind[i] != FLUID:
@@ -949,13 +953,13 @@ def corrected_pressure_gradient(pos, pressure, reference, kind, indptr, indices,
     (P_j - P_ref,i)/r_ij^2 w_ij C_i r_ij. On a full lattice C = d I (the standard model);
     a particle whose moment matrix is near singular (too few neighbours) falls back to d I."""
     n, d = pos.shape
-    teams, blocks = team_count(PARALLEL, n)  # see TEAMS
+    teams, blocks, size = team_count(PARALLEL, n)  # see TEAMS
     for t in nb.prange(teams):
         moment = np.empty((d, d))
         corr = np.empty((d, d))
         raw = np.empty(d)
         for blk in range(t, blocks, teams):
-            for i in range(blk * TEAM_BLOCK, min(n, (blk + 1) * TEAM_BLOCK)):
+            for i in range(blk * size, min(n, (blk + 1) * size)):
                 for k in range(d):
                     out[i, k] = 0.0
                 if kind[i] != FLUID:
