@@ -561,3 +561,30 @@ def test_every_scheme_option_runs_in_3d_and_holds_the_hydrostatic_bottom_pressur
     bottom = z0 < z0.min() + 1e-9
     expected = RHO * G * (height - z0.min())
     assert p.pressure_raw[fluid][bottom].mean() == pytest.approx(expected, rel=0.15)
+
+
+def test_consistent_3d_steps_are_bit_identical_on_one_and_two_threads(monkeypatch):
+    """The fluid-only kernels deal their particles to teams (operators.TEAMS) on several
+    threads and take them in order on one; the 3D dam break lists its fluid first, in the
+    first third of the particles. Every particle is computed the same way either way, so
+    positions, velocities and raw pressures after a few steps of the consistent preset (the
+    corrected operators, the filter and the shifting) must agree to the bit."""
+    import numba
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("one core: no second thread to compare with")
+    results = []
+    for threads in (1, 2):
+        monkeypatch.setenv("MPSFLOW_THREADS", str(threads))
+        case = load_case("dam-break-3d", {"particles.spacing": 0.025, "time.end_time": 0.006,
+                                          "output.figures": False}, preset="consistent")
+        sim = Simulation(case)
+        assert sim.threads == threads
+        fluid = sim.particles.kind == FLUID
+        assert np.flatnonzero(fluid).max() < 0.5 * sim.particles.n  # the fluid comes first
+        sim.run()
+        order = np.argsort(sim.particles.ids)
+        results.append([getattr(sim.particles, name)[order].copy()
+                        for name in ("position", "velocity", "pressure_raw")])
+    for one, two in zip(*results):
+        np.testing.assert_array_equal(one, two)

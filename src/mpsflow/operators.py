@@ -107,15 +107,29 @@ def kernel(fn=None, **options):
 PARALLEL = False  # the variants see their own value (see Kernel)
 
 # TEAMS. Kernels that work on fluid particles only deal the particles to TEAMS teams in
-# blocks (team_count), round-robin (team t takes blocks t, t + TEAMS, ...), and the threads
-# share the teams, rather than each thread taking one contiguous range: the cases list the
+# blocks (team_count), round-robin (team t takes blocks f, f + TEAMS, ..., f its first block),
+# and the threads share the teams, rather than each thread taking one contiguous range of
+# particles. A thread takes a contiguous range of teams, so f is t with its bits reversed
+# (team_first): the teams of each thread then start all over the first TEAMS blocks (with 2
+# threads one takes the even, the other the odd ones), also where few blocks hold all the
+# fluid. Why at all: the cases list the
 # fluid first, and in the 3D dam break its 31,250 fluid particles are all in the first half of
 # the 109,346, so with two contiguous halves one thread did all the work (the viscous term and
 # the P-hat gradient took as long on two threads as on one). Each particle is still computed
 # by one thread alone, in the same way, so the results do not change. The serial variants
 # take the blocks in order (one team).
-TEAMS = 64
+TEAM_BITS = 6
+TEAMS = 2 ** TEAM_BITS
 TEAM_BLOCK = 512  # the largest block; small sets take smaller ones, 4 or more per team
+
+
+@nb.njit(cache=True, inline="always")
+def team_first(t):
+    """The first block of team t: t with its TEAM_BITS bits reversed (0 for team 0)."""
+    first = 0
+    for k in range(TEAM_BITS):  # t is only read: inlined, it is the caller's loop index
+        first |= ((t >> k) & 1) << (TEAM_BITS - 1 - k)
+    return first
 
 
 @nb.njit(cache=True, inline="always")
@@ -292,7 +306,7 @@ def viscous_gravity_acceleration(pos, vel, kind, indptr, indices, re, n0, lam, n
     coef = nu * 2.0 * d / (n0 * lam)
     teams, blocks, size = team_count(PARALLEL, n)  # see TEAMS
     for t in nb.prange(teams):
-        for blk in range(t, blocks, teams):
+        for blk in range(team_first(t), blocks, teams):
             for i in range(blk * size, min(n, (blk + 1) * size)):
                 for k in range(d):
                     out[i, k] = 0.0
@@ -333,7 +347,7 @@ def collide(pos, vel, kind, indptr, indices, distance, restitution, dt):
     teams, blocks, size = team_count(PARALLEL, n)  # see TEAMS
     for t in nb.prange(teams):
         team_hits = 0
-        for blk in range(t, blocks, teams):
+        for blk in range(team_first(t), blocks, teams):
             for i in range(blk * size, min(n, (blk + 1) * size)):
                 if kind[i] != FLUID:
                     continue
@@ -446,7 +460,7 @@ def _pair_pressure_gradient(pos, pressure, reference, kind, indptr, indices, re,
     re2 = re * re
     teams, blocks, size = team_count(PARALLEL, n)  # see TEAMS
     for t in nb.prange(teams):
-        for blk in range(t, blocks, teams):
+        for blk in range(team_first(t), blocks, teams):
             for i in range(blk * size, min(n, (blk + 1) * size)):
                 for k in range(d):
                     out[i, k] = 0.0
@@ -609,7 +623,7 @@ def corrected_velocity_divergence(pos, vel, kind, indptr, indices, re, n0, out):
         moment = np.empty((d, d))
         grad = np.empty((d, d))
         corr = np.empty((d, d))
-        for blk in range(t, blocks, teams):
+        for blk in range(team_first(t), blocks, teams):
             for i in range(blk * size, min(n, (blk + 1) * size)):
                 sums = velocity_moment_sums(pos, vel, kind, i, indptr, indices, re, True, True)
                 unpack_matrix(sums, 1, moment)
@@ -675,7 +689,7 @@ def fluid_velocity_gradient(pos, vel, kind, indptr, indices, re, walls, out):
         moment = np.empty((d, d))
         grad = np.empty((d, d))
         corr = np.empty((d, d))
-        for blk in range(t, blocks, teams):
+        for blk in range(team_first(t), blocks, teams):
             for i in range(blk * size, min(n, (blk + 1) * size)):
                 for a in range(d):
                     for b in range(d):
@@ -721,7 +735,7 @@ def filtered_velocity(pos, vel, kind, grad, indptr, indices, re, n0, epsilon, wa
     n, d = pos.shape
     teams, blocks, size = team_count(PARALLEL, n)  # see TEAMS
     for t in nb.prange(teams):
-        for blk in range(t, blocks, teams):
+        for blk in range(team_first(t), blocks, teams):
             for i in range(blk * size, min(n, (blk + 1) * size)):
                 for k in range(d):
                     out[i, k] = vel[i, k]
@@ -767,7 +781,7 @@ def shift_particles(pos, vel, kind, count, full_count, grad_u, indptr, indices, 
     teams, blocks, size = team_count(PARALLEL, n)  # see TEAMS
     for t in nb.prange(teams):
         g = np.empty(d)
-        for blk in range(t, blocks, teams):
+        for blk in range(team_first(t), blocks, teams):
             for i in range(blk * size, min(n, (blk + 1) * size)):
                 for k in range(d):
                     out[i, k] = 0.0
@@ -958,7 +972,7 @@ def corrected_pressure_gradient(pos, pressure, reference, kind, indptr, indices,
         moment = np.empty((d, d))
         corr = np.empty((d, d))
         raw = np.empty(d)
-        for blk in range(t, blocks, teams):
+        for blk in range(team_first(t), blocks, teams):
             for i in range(blk * size, min(n, (blk + 1) * size)):
                 for k in range(d):
                     out[i, k] = 0.0
