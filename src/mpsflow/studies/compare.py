@@ -15,7 +15,10 @@ For every preset, at the same resolution and on the same machine:
 * the paper's Table-3 grid (dL = 0.012/0.010/0.008, re = 2.1/3.1/4.1 dL, dt = 0.0005 s,
   0.01 s): the share of fluid particles with raw P < 0 at the end (the study's metric);
 * dam break (the paper's case, 0.3 s): the largest |Z - Z_MM| over every Martin & Moyce set at
-  T = 1.0, 1.5, 2.0, 2.5, and the pressure noise at a probe on the back wall;
+  T = 1.0, 1.5, 2.0, 2.5, the pressure noise at a probe on the back wall, and the relative L2
+  error of the fluid's raw pressure at t = 0.01 s (ten steps after the release, before the
+  column moves) against the analytic potential-flow pressure of a released column
+  (:mod:`mpsflow.studies.released_column`);
 * cost: seconds per step and PPE iterations per step of the dam break.
 
 Probe value: the kernel-weighted mean sum_j w_ij P_j / sum_j w_ij of the fluid particles
@@ -44,6 +47,7 @@ DEFAULT_PRESETS = ["standard", "textbook", "tanaka-masunaga", "khayyer-gotoh",
 HYDRO_END, HYDRO_SETTLED = 1.0, 0.5
 DAM_END = 0.3
 DROP_END = 0.0076
+RELEASE_TIME = 0.01  # the dam break's frame scored against the released column's pressure
 
 
 def _case(builtin: str, preset: str, overrides: dict):
@@ -157,6 +161,12 @@ def dam_break_metrics(directory: Path) -> dict:
         fluid = f["kind"][:] == FLUID
         pos = f["position"][:][:, fluid]
         pres = f["pressure_raw"][:][:, fluid]
+    from .released_column import analytic_pressure
+
+    at = int(np.argmin(np.abs(t - RELEASE_TIME)))
+    x, y = pos[at, :, 0] - 0.5 * l0, pos[at, :, 1] - 0.5 * l0  # from the walls' faces
+    exact = analytic_pressure(x, y, density=rho, gravity=g)
+    release = float(np.linalg.norm(pres[at] - exact) / np.linalg.norm(exact))
     keep = t >= 0.05
     series = np.array([probe(pos[k], pres[k], (l0, 2 * l0), 2.1 * l0)
                        for k in np.flatnonzero(keep)])
@@ -164,7 +174,7 @@ def dam_break_metrics(directory: Path) -> dict:
     smooth = np.convolve(series, np.ones(11) / 11, mode="same")
     scale = rho * g * case.column_height
     summary = json.loads((directory / "summary.json").read_text())
-    return {"front_max_abs_dZ": max(errors),
+    return {"front_max_abs_dZ": max(errors), "release_pressure_l2": release,
             "dam_probe_noise": float(np.std((series - smooth)[5:-5]) / scale),
             "seconds_per_step": summary["seconds_per_step"],
             "ppe_iterations": summary["ppe_iterations_mean"]}
@@ -233,6 +243,7 @@ COLUMNS = [("preset", "preset", "{}"),
            ("grid_neg_share_max", "grid P<0 max [%]", "{:.1f}", 100),
            ("grid_reduction_vs_standard", "reduction vs standard", "{:.1f}x"),
            ("front_max_abs_dZ", "dam-break max abs dZ", "{:.3f}"),
+           ("release_pressure_l2", "release pressure L2 at 10 ms [%]", "{:.1f}", 100),
            ("dam_probe_noise", "dam-break probe noise / rho g H [%]", "{:.2f}", 100),
            ("seconds_per_step", "ms/step", "{:.2f}", 1000),
            ("ppe_iterations", "PPE iterations/step", "{:.1f}")]
@@ -249,7 +260,8 @@ def _cell(row: dict, spec) -> str:
     failed = [k for k in ("hydro_failed", "dam_failed", "grid_failed", "drop_failed")
               if k in row]
     group = {"hydro": "hydro", "tank": "hydro", "grid": "grid", "front": "dam", "dam": "dam",
-             "seconds": "dam", "ppe": "dam", "drop": "drop"}.get(key.split("_")[0], "")
+             "seconds": "dam", "ppe": "dam", "drop": "drop",
+             "release": "dam"}.get(key.split("_")[0], "")
     return "failed" if any(f.startswith(group) for f in failed) else "–"
 
 
