@@ -161,12 +161,10 @@ def dam_break_metrics(directory: Path) -> dict:
         fluid = f["kind"][:] == FLUID
         pos = f["position"][:][:, fluid]
         pres = f["pressure_raw"][:][:, fluid]
-    from .released_column import analytic_pressure
+    from .released_column import release_error
 
     at = int(np.argmin(np.abs(t - RELEASE_TIME)))
-    x, y = pos[at, :, 0] - 0.5 * l0, pos[at, :, 1] - 0.5 * l0  # from the walls' faces
-    exact = analytic_pressure(x, y, density=rho, gravity=g)
-    release = float(np.linalg.norm(pres[at] - exact) / np.linalg.norm(exact))
+    release = release_error(pos[at], pres[at], l0, rho, g)[0]
     keep = t >= 0.05
     series = np.array([probe(pos[k], pres[k], (l0, 2 * l0), 2.1 * l0)
                        for k in np.flatnonzero(keep)])

@@ -48,6 +48,17 @@ def analytic_pressure(x: np.ndarray, y: np.ndarray, width: float = WIDTH,
     return p
 
 
+def release_error(position: np.ndarray, pressure: np.ndarray, spacing: float,
+                  density: float = 1000.0, gravity: float = 9.8) -> tuple[float, float, float]:
+    """(relative L2 error, mean, analytic mean) of the fluid pressures at the fluid positions
+    of the built-in dam break, the column's faces half a spacing from the particles."""
+    x = position[:, 0] - 0.5 * spacing
+    y = position[:, 1] - 0.5 * spacing
+    exact = analytic_pressure(x, y, density=density, gravity=gravity)
+    error = float(np.linalg.norm(pressure - exact) / np.linalg.norm(exact))
+    return error, float(pressure.mean()), float(exact.mean())
+
+
 def compare(preset: str | None, spacing: float, steps: int) -> list[dict]:
     """Run the built-in dam break at ``spacing`` (dt scaled with l0 as in `mpsflow bench`)
     with ``preset`` (None: the case's scheme) for ``steps`` steps; per step the relative L2
@@ -67,13 +78,10 @@ def compare(preset: str | None, spacing: float, steps: int) -> list[dict]:
     def record(s, stats):
         p = s.particles
         fluid = p.kind == 0
-        x = p.position[fluid, 0] - 0.5 * spacing
-        y = p.position[fluid, 1] - 0.5 * spacing
-        exact = analytic_pressure(x, y, density=rho, gravity=g)
-        got = p.pressure_raw[fluid]
-        rows.append({"step": stats.step, "error": float(np.linalg.norm(got - exact)
-                                                         / np.linalg.norm(exact)),
-                     "mean": float(got.mean()), "exact_mean": float(exact.mean())})
+        error, mean, exact_mean = release_error(p.position[fluid], p.pressure_raw[fluid],
+                                                spacing, rho, g)
+        rows.append({"step": stats.step, "error": error, "mean": mean,
+                     "exact_mean": exact_mean})
 
     sim.callbacks.append(record)
     sim.run()
