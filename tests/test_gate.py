@@ -272,3 +272,42 @@ def test_a_run_that_records_the_measured_median_meets_issue_15s_targets(tmp_path
     assert s["peak"] / s["peak_exp"] == pytest.approx(1.0, abs=0.01)
     assert s["plateau"] / s["plateau_exp"] == pytest.approx(1.0, abs=0.005)
     assert s["rms"] < 0.01
+
+
+def test_the_bore_state_is_the_layer_under_the_spray_and_its_bernoulli_head(tmp_path):
+    """bore_state reads the fluid column at BORE_X: a layer of depth d (its top particle's
+    upper face above the floor's face) moving at u, with a droplet 5 l0 above it that is left
+    out, gives depth d / H, speed u and head (d + u^2 / 2g) / H."""
+    import h5py
+
+    l0, u, rows = 0.005, 1.8, 12
+    case = load_case("dam-break-gate", gate.level_overrides(2))
+    g = case.physics.gravity_magnitude
+    y = (np.arange(rows) + 1) * l0  # lattice rows: the floor's face at l0/2
+    layer = np.column_stack([np.full(rows, gate.BORE_X), y])
+    droplet = np.array([[gate.BORE_X, y[-1] + 5 * l0]])
+    aside = np.array([[gate.BORE_X + 2 * l0, 0.2]])  # another column: not counted
+    pos = np.vstack([layer, droplet, aside])
+    vel = np.zeros_like(pos)
+    vel[:rows, 0] = u
+    vel[rows:, 0] = 9.0
+    T = 4.0
+    with h5py.File(tmp_path / "frames.h5", "w") as f:
+        f["time"] = np.array([0.0, T / math.sqrt(g / gate.H)])
+        f["kind"] = np.full(len(pos), FLUID, dtype=np.int8)
+        f["position"] = np.stack([pos, pos])
+        f["velocity"] = np.stack([vel * 0, vel])
+    depth, speed, head = gate.bore_state(tmp_path, case, T)
+    d = rows * l0
+    assert depth == pytest.approx(d / gate.H, rel=1e-12)
+    assert speed == pytest.approx(u, rel=1e-12)
+    assert head == pytest.approx((d + u * u / (2 * g)) / gate.H, rel=1e-12)
+
+
+def test_raw_twins_read_the_ppe_solution_beside_each_sensor():
+    case = load_case("dam-break-gate", gate.level_overrides(1, raw_probes=True))
+    probes = {p.name: p for p in case.instruments.pressure_probes}
+    for name in gate.SENSOR_HEIGHTS:
+        twin = probes[name + gate.RAW_SUFFIX]
+        assert twin.field == "raw" and probes[name].field == "used"
+        assert twin.position == probes[name].position

@@ -122,6 +122,39 @@ def test_a_face_probe_on_the_wall_of_a_column_at_rest_reads_the_hydrostatic_mean
     assert abs(reading["C_wall"] / expected - 1) > 10 * abs(reading["F_wall"] / expected - 1)
 
 
+def test_a_raw_probe_reads_the_ppe_solution_and_the_clamped_one_its_biased_clamp():
+    """``field = "raw"`` reads the PPE solution before clamping. With a noise of +-sigma laid
+    on a small hydrostatic pressure (the raw field), the clamped field cuts off the negative
+    half of the noise: the raw reading keeps the noise's near-zero kernel mean, the clamped
+    one lies about sigma/2 above it (docs/gate.md, "Why the plateau is high")."""
+    l0, sigma = 0.025, 2000.0
+    where = [0.1375, 0.4625]  # a lattice cell's centre 2 l0 below the top: about 0.5 kPa
+    probes = [{"name": "U", "position": where}, {"name": "R", "position": where, "field": "raw"}]
+    case = load_case("dam-break", {"time.end_time": 0.001, "output.figures": False,
+                                   "instruments.pressure_probes": probes})
+    sim = Simulation(case)
+    p = sim.particles
+    rho, g = case.physics.density, case.physics.gravity_magnitude
+    height = p.position[p.kind == FLUID, 1].max() + 0.5 * l0
+    cells = np.rint(p.position / l0).astype(int)
+    noise = sigma * np.where((cells[:, 0] + cells[:, 1]) % 2 == 0, 1.0, -1.0)
+    p.pressure_raw[:] = rho * g * (height - p.position[:, 1]) + noise
+    p.pressure[:] = np.maximum(p.pressure_raw, 0.0)
+    reading = sim.instruments.record(sim)
+    raw = probe_values(p.position, p.kind, p.pressure_raw, np.array(where), 2.1 * l0, l0)
+    used = probe_values(p.position, p.kind, p.pressure, np.array(where), 2.1 * l0, l0)
+    assert reading["R_fluid"] == raw[0] and reading["U_fluid"] == used[0]
+    hydrostatic = rho * g * (height - where[1])
+    assert abs(reading["R_fluid"] - hydrostatic) < 0.3 * sigma
+    assert reading["U_fluid"] - reading["R_fluid"] > 0.3 * sigma
+
+
+def test_a_probe_field_other_than_used_or_raw_is_a_case_error():
+    with pytest.raises(CaseError, match="field"):
+        load_case("dam-break", {"instruments.pressure_probes": [
+            {"name": "F", "position": [0.0125, 0.1], "field": "clamped"}]})
+
+
 def test_face_without_normal_or_with_the_wrong_dimension_is_a_case_error():
     with pytest.raises(CaseError, match="face and normal go together"):
         load_case("dam-break", {"instruments.pressure_probes": [

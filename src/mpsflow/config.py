@@ -319,7 +319,11 @@ class PressureProbe(_Section):
     With ``face`` the probe is a sensor of that diameter [m] on a wall whose normal (into the
     fluid) is ``normal``: a segment of length ``face`` in 2D, a disc in 3D, centred on
     ``position``. It then reads the average of the point rule over the face, the way a
-    transducer integrates the pressure over its membrane (mpsflow.instruments.face_points)."""
+    transducer integrates the pressure over its membrane (mpsflow.instruments.face_points).
+
+    ``field = "raw"`` reads the PPE solution before negative values are clamped. Clamping a
+    noisy pressure cuts off the negative half of its noise, so a time mean of the clamped
+    field lies above the raw field's (docs/gate.md, "Why the plateau is high")."""
 
     name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
     position: Point
@@ -330,6 +334,9 @@ class PressureProbe(_Section):
                                           "probe averages over that segment (2D) or disc (3D)")
     normal: Optional[Point] = Field(None, description="the wall's normal at the sensor, "
                                     "pointing into the fluid (needed with face)")
+    field: Literal["used", "raw"] = Field("used", description="the pressure read: 'used' "
+                                          "(the gradient's, clamped where the scheme clamps) "
+                                          "or 'raw' (the PPE solution before clamping)")
 
     @model_validator(mode="after")
     def _face_needs_normal(self) -> "PressureProbe":

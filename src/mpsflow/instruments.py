@@ -8,7 +8,8 @@ the case file: pressure probes, water-height gauges (at x in 2D; at (x, y), or a
 span at x, in 3D) and forces on wall segments (see :mod:`mpsflow.config`).
 
 Probe rule: the fluid value is sum_j w_j P_j / sum_j w_j over fluid particles within the probe
-radius (w = re/r - 1 with re = radius l0, P the pressure used by the gradient); the wall value
+radius (w = re/r - 1 with re = radius l0, P the pressure used by the gradient, or with
+``field = "raw"`` the PPE solution before clamping); the wall value
 is the mean pressure of wall particles within one l0. A probe on a wall is placed on the wall's
 fluid-side face, half a spacing in front of the first wall layer, so that both sums see their
 particles. A probe with a ``face`` (a sensor's diameter) and the wall's ``normal`` reads the
@@ -290,15 +291,16 @@ class Instruments:
                "potential_energy": float(potential)}
         for probe in self.cfg.pressure_probes:
             point = _follow(sim, probe.body, np.array(probe.position[: self.dim], dtype=float))
+            pressure = p.pressure_raw if probe.field == "raw" else p.pressure
             if probe.face is None:
-                fv, wv = probe_values(p.position, p.kind, p.pressure, point,
+                fv, wv = probe_values(p.position, p.kind, pressure, point,
                                       probe.radius * self.l0, self.l0)
             else:
                 # The face's normal turns with its body: carry the point one unit along it.
                 tip = _follow(sim, probe.body, np.asarray(probe.position[: self.dim], float)
                               + np.asarray(probe.normal, float) / math.hypot(*probe.normal))
                 points = face_points(point, tip - point, probe.face, self.l0)
-                fv, wv = face_probe_values(p.position, p.kind, p.pressure, points,
+                fv, wv = face_probe_values(p.position, p.kind, pressure, points,
                                            probe.radius * self.l0, self.l0)
             row[f"{probe.name}_fluid"] = fv
             row[f"{probe.name}_wall"] = wv

@@ -373,6 +373,14 @@ def _gate_check(work: Path, workers: int, root: Path) -> Products:
                     files={f"docs/figures/gate/{p.name}": p for p in figures})
 
 
+def _gate_plateau(work: Path, workers: int, root: Path) -> Products:
+    from .gate import plateau_runs, plateau_tables
+
+    runs = plateau_runs(work)
+    _finished_runs(runs, work, workers)
+    return Products(blocks={("docs/gate.md", k): v for k, v in plateau_tables(runs).items()})
+
+
 def _wave_flume_theory(work: Path, workers: int, root: Path) -> Products:
     from .wave_flume import theory_table
 
@@ -604,6 +612,14 @@ TARGETS: dict[str, Target] = {t.name: t for t in [
            files=("docs/figures/gate/gate_front.png", "docs/figures/gate/gate_pressure.png"),
            blocks=(("docs/gate.md", "gate-check"), ("docs/gate.md", "gate-check-reported"),
                    ("docs/gate.md", "gate-issue15"))),
+    Target("gate-plateau", "python -m mpsflow.studies.docs --only gate-plateau (dam-break-gate "
+           "at the coarse and medium levels with the case's scheme and with --preset "
+           "consistent, every sensor read from the clamped and from the raw pressure)",
+           ("docs/gate.md",), _gate_plateau, "3 min on 2 workers (2026-12-24: runs of 12 s, "
+           "115 s, 17 s and 154 s)",
+           blocks=(("docs/gate.md", "gate-plateau"), ("docs/gate.md", "gate-profile"),
+                   ("docs/gate.md", "gate-bore"),
+                   ("docs/gate.md", "gate-consistent-targets"))),
     Target("front-convergence", "python -m mpsflow.studies.docs --only front-convergence "
            "(mpsflow validate --resolution fine --cases dam-break,koshizuka-oka, then python -m "
            "mpsflow.studies.front_convergence OUT --gate 5.61 and its three --variant runs)",

@@ -74,6 +74,7 @@ PEAK_WINDOW = 1.0      # in T after the impact time: the first impact peak
 RMS_FROM = 2.0         # T from which the running means are compared
 RESAMPLE_STEP = 0.005  # T step of the uniform grid the measured series are resampled to
 LATE_WINDOW = (3.0, 5.0)  # T after the first impact: offset and fluctuation (reported only)
+RAW_SUFFIX = "_raw"     # name suffix of a sensor's twin that reads the raw PPE solution
 WALL_ARRIVAL_X = 3.3   # X at which the front counts as at the downstream wall (3.37; reported)
 
 # ---------------------------------------------------------------------- tolerances
@@ -144,11 +145,16 @@ def probe_positions(l0: float) -> dict[str, list[float]]:
     return {name: [face, z + 0.5 * l0] for name, z in SENSOR_HEIGHTS.items()}
 
 
-def level_overrides(factor: int, end_time: float = END_TIME) -> dict:
-    """Case overrides of ``dam-break-gate`` at a level (factor 1, 2, 4 divides l0 and dt)."""
+def level_overrides(factor: int, end_time: float = END_TIME, raw_probes: bool = False) -> dict:
+    """Case overrides of ``dam-break-gate`` at a level (factor 1, 2, 4 divides l0 and dt).
+    ``raw_probes`` adds a twin of each sensor, ``<name>_raw``, that reads the raw PPE solution
+    instead of the clamped pressure (PressureProbe.field)."""
     l0, dt = COARSE_SPACING / factor, COARSE_DT / factor
     lower, upper = gate_box(l0)
     probes = [{"name": n, "position": p, "radius": 2.1} for n, p in probe_positions(l0).items()]
+    if raw_probes:
+        probes += [{**probe, "name": probe["name"] + RAW_SUFFIX, "field": "raw"}
+                   for probe in probes]
     return {"particles.spacing": l0, "time.dt": dt, "time.end_time": end_time,
             "output.interval": OUTPUT_INTERVAL,
             "geometry.bodies.gate.lower": lower, "geometry.bodies.gate.upper": upper,
@@ -233,10 +239,12 @@ def front_scores(directory: Path, case: CaseConfig) -> tuple[float, float]:
     return float(np.max(np.abs(err))), float(np.sqrt(np.mean(err ** 2)))
 
 
-def sensor_scores(directory: Path, case: CaseConfig, name: str) -> dict[str, float]:
-    """Impact time, first peak and RMS of the running means, MPS and experiment."""
-    T, p = sensor_history(directory, case, name)
-    raw_max = float(sensor_history(directory, case, name, as_sampled=False)[1].max())
+def sensor_scores(directory: Path, case: CaseConfig, name: str, suffix: str = ""
+                  ) -> dict[str, float]:
+    """Impact time, first peak and RMS of the running means, MPS and experiment. The MPS
+    record is probe ``name + suffix`` (``RAW_SUFFIX``: the sensor's raw twin)."""
+    T, p = sensor_history(directory, case, name + suffix)
+    raw_max = float(sensor_history(directory, case, name + suffix, as_sampled=False)[1].max())
     mean = running_mean(T, p)
     Te, me = resampled_mean(*sensor_data(name))
     t_imp, peak, t_peak = impact(T, mean)
@@ -262,7 +270,10 @@ def sensor_scores(directory: Path, case: CaseConfig, name: str) -> dict[str, flo
     return out
 
 
-def score(directory: Path, case: CaseConfig) -> tuple[list[dict], dict[str, float]]:
+def score(directory: Path, case: CaseConfig, suffix: str = ""
+          ) -> tuple[list[dict], dict[str, float]]:
+    """The check's rows and reported metrics of a run; ``suffix`` picks the sensors' probes
+    (``RAW_SUFFIX``: their raw twins)."""
     rows, metrics = [], {}
     fmax, frms = front_scores(directory, case)
     rows.append({"quantity": "front max abs(dX) vs Lobovsky Fig. 12", "value": fmax,
@@ -277,7 +288,7 @@ def score(directory: Path, case: CaseConfig) -> tuple[list[dict], dict[str, floa
                                                   else math.nan)
     lo, hi = PEAK_RATIO_RANGE
     for name, z in SENSOR_HEIGHTS.items():
-        s = sensor_scores(directory, case, name)
+        s = sensor_scores(directory, case, name, suffix)
         ref = "median" if name == "S2" else "record"
         label = f"{name} (z = {z * 1000:g} mm)"
         dt_imp = abs(s["impact_time"] - s["impact_time_exp"])
@@ -301,6 +312,7 @@ def score(directory: Path, case: CaseConfig) -> tuple[list[dict], dict[str, floa
         metrics[f"{name} running-mean RMS error"] = s["rms"]
         metrics[f"{name} mean offset, T = 3-5"] = s["late_offset"]
         metrics[f"{name} fluctuation (std), T = 3-5"] = s["late_fluctuation"]
+        metrics[f"{name} plateau T = 3-5 MPS/exp"] = s["plateau"] / s["plateau_exp"]
         metrics[f"{name} raw max p/(rho g H)"] = s["raw_max"]
         if "in_band" in s:
             metrics["S2 share of time in the 2.5-97.5 % band"] = s["in_band"]
@@ -410,17 +422,21 @@ def paper_gate_fronts(out: Path, speeds: tuple[float, ...] = (PAPER_GATE_SPEED,)
     return result
 
 
-def run_check(out: Path, factor: int = 1) -> tuple[list[dict], dict[str, float]]:
+def run_check(out: Path, factor: int = 1, preset: str | None = None,
+              probe_field: str = "used") -> tuple[list[dict], dict[str, float]]:
     """Run ``dam-break-gate`` at a level into ``out/run``, score it, draw its figures into
-    ``out/figures``."""
+    ``out/figures``. ``preset`` replaces the case's scheme (as ``mpsflow run --preset``);
+    ``probe_field = "raw"`` scores the sensors' raw twins (level_overrides)."""
     from ..config import load_case
     from ..simulation import Simulation
 
     out = Path(out)
     case = load_case("dam-break-gate", {"output.vtu": False, "output.figures": False,
-                                        **level_overrides(factor)})
+                                        **level_overrides(factor,
+                                                          raw_probes=probe_field == "raw")},
+                     preset=preset)
     Simulation(case, output_dir=out / "run", force=True).run()
-    rows, metrics = score(out / "run", case)
+    rows, metrics = score(out / "run", case, RAW_SUFFIX if probe_field == "raw" else "")
     plot([(f"l0 = {case.particles.spacing:g}", case, out / "run")], out / "figures")
     return rows, metrics
 
@@ -473,9 +489,18 @@ def doc_tables(planned: list) -> dict[str, str]:
     keys.append("S2 share of time in the 2.5-97.5 % band")
     reported = [[key, *[(f"{scored[lv][1][key]:+.2f}" if "offset" in key else
                          f"{scored[lv][1][key]:.2f}") for lv in levels]] for key in keys]
+    return {"gate-check": md_table(header, check).strip("\n"),
+            "gate-check-reported": md_table(["reported", *levels], reported).strip("\n"),
+            "gate-issue15": md_table(["issue 15 target", *levels],
+                                     target_rows(planned)).strip("\n")}
+
+
+def target_rows(planned: list, suffix: str = "") -> list[list[str]]:
+    """Issue 15's per-sensor targets (impact time, first peak, plateau), one column per run,
+    ``**miss**`` where a value is outside its target."""
     targets = []
     for name, z in SENSOR_HEIGHTS.items():
-        cells = {lv: sensor_scores(r.directory, r.case, name) for lv, r in zip(levels, planned)}
+        cells = [sensor_scores(r.directory, r.case, name, suffix) for r in planned]
         for label, value, ok in (
                 ("impact time error in T (0.1)",
                  lambda c: c["impact_time"] - c["impact_time_exp"],
@@ -486,14 +511,138 @@ def doc_tables(planned: list) -> dict[str, str]:
                  lambda c: c["plateau"] / c["plateau_exp"],
                  lambda v: TARGET_PLATEAU_RATIO[0] <= v <= TARGET_PLATEAU_RATIO[1])):
             row = [f"{name} (z = {z * 1000:g} mm) {label}"]
-            for lv in levels:
-                v = value(cells[lv])
+            for cell_scores in cells:
+                v = value(cell_scores)
                 row.append(f"{v:+.3f}" if "impact" in label else f"{v:.2f}")
                 row[-1] += "" if (math.isfinite(v) and ok(v)) else " **miss**"
             targets.append(row)
-    return {"gate-check": md_table(header, check).strip("\n"),
-            "gate-check-reported": md_table(["reported", *levels], reported).strip("\n"),
-            "gate-issue15": md_table(["issue 15 target", *levels], targets).strip("\n")}
+    return targets
+
+
+# docs/gate.md's study of the plateau (python -m mpsflow.studies.docs --only gate-plateau):
+# the case's scheme and the recommended preset at the coarse and medium levels, each run with
+# its sensors read twice, from the clamped pressure and from the raw PPE solution.
+PLATEAU_SCHEMES = {"case scheme": None, "consistent": "consistent"}
+# Extra probes on the downstream wall's face for the plateau's vertical profile [m above floor].
+PROFILE_HEIGHTS = (0.003, 0.015, 0.030, 0.050, 0.080, 0.120, 0.160, 0.200)
+
+
+def profile_name(z: float) -> str:
+    return f"Z{round(z * 1000):03d}"
+
+
+def plateau_runs(out: Path) -> list:
+    """The planned runs of docs/gate.md's plateau study, under ``out/<scheme>-<level>``."""
+    from ..config import load_case
+    from .sweep import SweepCase
+
+    runs = []
+    for scheme, preset in PLATEAU_SCHEMES.items():
+        for level, factor in DOC_LEVELS.items():
+            key = f"{(preset or 'case')}-{level}"
+            overrides = level_overrides(factor, raw_probes=True)
+            l0 = COARSE_SPACING / factor
+            face = probe_positions(l0)["S1"][0]
+            overrides["instruments.pressure_probes"] += [
+                {"name": profile_name(z), "position": [face, z + 0.5 * l0], "radius": 2.1}
+                for z in PROFILE_HEIGHTS]
+            case = load_case("dam-break-gate", {"output.vtu": False, "output.figures": False,
+                                                **overrides}, preset=preset)
+            runs.append(SweepCase(name=key, point={"scheme": scheme, "level": level},
+                                  case=case, directory=Path(out) / key))
+    return runs
+
+
+def _late_mean(T: np.ndarray, p: np.ndarray) -> float:
+    """Time mean of a record over the plateau window T = 3-5 (LATE_WINDOW)."""
+    grid = np.arange(LATE_WINDOW[0], LATE_WINDOW[1] + 1e-9, RESAMPLE_STEP)
+    return float(np.interp(grid, T, p).mean())
+
+
+def _sensor_at_height() -> list[str | None]:
+    """For each of PROFILE_HEIGHTS, the measured sensor at that height, or None."""
+    by_height = {round(z, 6): n for n, z in SENSOR_HEIGHTS.items()}
+    return [by_height.get(round(z, 6)) for z in PROFILE_HEIGHTS]
+
+
+# The bore that runs into the downstream wall after the impact: its depth and speed at
+# BORE_X (0.2 m from the wall's face, 0.7 H), at the plateau's times BORE_TIMES.
+BORE_X = 1.40
+BORE_TIMES = (3.5, 4.0, 4.5, 5.0)
+
+
+def bore_state(directory: Path, case: CaseConfig, T: float) -> tuple[float, float, float]:
+    """(depth / H, mean horizontal speed [m/s], total head (depth + u^2 / 2g) / H) of the
+    fluid layer at x = BORE_X in the frame nearest T: the particles within l0/2 of that x up
+    to the first vertical gap wider than 2 l0 (spray above the layer left out); depth from
+    the floor's face (lattice y = l0/2) to the top particle's upper face."""
+    import h5py
+
+    l0, g = case.particles.spacing, case.physics.gravity_magnitude
+    with h5py.File(Path(directory) / "frames.h5", "r") as f:
+        times = f["time"][:] * math.sqrt(g / H)
+        k = int(np.argmin(np.abs(times - T)))
+        kind, pos, vel = f["kind"][:], f["position"][k], f["velocity"][k]
+    column = (kind == 0) & (np.abs(pos[:, 0] - BORE_X) < 0.5 * l0 + 1e-9)
+    ys = np.sort(pos[column, 1])
+    gaps = np.flatnonzero(np.diff(ys) > 2 * l0)
+    top = float(ys[gaps[0]] if gaps.size else ys[-1])
+    layer = column & (pos[:, 1] <= top)
+    depth = top + 0.5 * l0 - 0.5 * l0  # upper face of the top particle minus the floor's face
+    u = float(vel[layer, 0].mean())
+    return depth / H, u, (depth + u * u / (2 * g)) / H
+
+
+def plateau_tables(planned: list) -> dict[str, str]:
+    """docs/gate.md's plateau tables: per run and pressure read, the plateau (mean over
+    T = 3-5) over the measured one with the fluctuation of the difference; and issue 15's
+    targets for the recommended preset (its runs' clamped pressure)."""
+    from .tables import md_table
+
+    rows = []
+    for run in planned:
+        for read, suffix in (("clamped (used)", ""), ("raw PPE solution", RAW_SUFFIX)):
+            row = [run.point["scheme"], run.point["level"], read]
+            for name in SENSOR_HEIGHTS:
+                s = sensor_scores(run.directory, run.case, name, suffix)
+                ratio = s["plateau"] / s["plateau_exp"]
+                ok = TARGET_PLATEAU_RATIO[0] <= ratio <= TARGET_PLATEAU_RATIO[1]
+                row.append(f"{ratio:.2f} ± {s['late_fluctuation']:.2f}"
+                           + ("" if ok else " **miss**"))
+            rows.append(row)
+    header = ["scheme", "level", "sensors read", *[f"{n} (z = {z * 1000:g} mm)"
+                                                    for n, z in SENSOR_HEIGHTS.items()]]
+    # The vertical profile: the time mean over T = 3-5 of each wall probe's sampled record.
+    profile = [["experiment", "", *[f"{_late_mean(*sensor_data(n)):.2f}" if n else ""
+                                    for n in _sensor_at_height()]]]
+    for run in planned:
+        cells = []
+        for z in PROFILE_HEIGHTS:
+            T, p = sensor_history(run.directory, run.case, profile_name(z))
+            cells.append(f"{_late_mean(T, p):.2f}")
+        profile.append([run.point["scheme"], run.point["level"], *cells])
+    # The wall's corner against the total head of the bore that runs into it.
+    bore = []
+    for run in planned:
+        if run.point["level"] != "medium":
+            continue
+        T, p = sensor_history(run.directory, run.case, profile_name(PROFILE_HEIGHTS[0]))
+        for t_bore in BORE_TIMES:
+            depth, u, head = bore_state(run.directory, run.case, t_bore)
+            near = np.abs(T - t_bore) <= 0.05
+            bore.append([run.point["scheme"], f"{t_bore:g}", f"{depth:.2f}", f"{u:.2f}",
+                         f"{head:.2f}", f"{float(p[near].mean()):.2f}"])
+    consistent = [r for r in planned if r.point["scheme"] == "consistent"]
+    return {"gate-plateau": md_table(header, rows).strip("\n"),
+            "gate-bore": md_table(["scheme (medium)", "T", "bore depth / H", "bore speed [m/s]",
+                                   "head (d + u²/2g) / H", "corner p/(ρgH), z = 3 mm"],
+                                  bore).strip("\n"),
+            "gate-profile": md_table(["", "level", *[f"z = {z * 1000:g} mm"
+                                                     for z in PROFILE_HEIGHTS]],
+                                     profile).strip("\n"),
+            "gate-consistent-targets": md_table(
+                ["issue 15 target, `consistent`", *[r.point["level"] for r in consistent]],
+                target_rows(consistent)).strip("\n")}
 
 
 def _main(argv: list[str] | None = None) -> None:
@@ -508,9 +657,14 @@ def _main(argv: list[str] | None = None) -> None:
     ck = sub.add_parser("check", help="run dam-break-gate at a level and score it")
     ck.add_argument("--out", type=Path, required=True)
     ck.add_argument("--factor", type=int, default=1, help="1 coarse, 2 medium, 4 fine")
+    ck.add_argument("--preset", default=None, help="run this preset's scheme instead of the "
+                    "case's (as mpsflow run --preset)")
+    ck.add_argument("--probe-field", choices=("used", "raw"), default="used",
+                    help="the pressure the sensors read: the clamped one the gradient uses "
+                    "(default) or the raw PPE solution")
     args = parser.parse_args(argv)
     if args.command == "check":
-        rows, metrics = run_check(args.out, args.factor)
+        rows, metrics = run_check(args.out, args.factor, args.preset, args.probe_field)
         print("| quantity | value | tolerance | passed | note |")
         print("|---|---|---|---|---|")
         for r in rows:
