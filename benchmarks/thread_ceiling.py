@@ -184,6 +184,11 @@ def captured(size: str, repeat: int) -> None:
     print(f"\ncaptured PPE of {size}: {n} rows, {nnz} entries ({nnz / n:.1f} per row, "
           f"{matrix_mb:.1f} MB), {h.levels} levels, rows per level "
           f"{np.diff(h.offsets[8]).tolist()}")
+    blocks = min(M._MAX_BLOCKS, max(1, n // M._BLOCK_ROWS))
+    ptr = a.indptr.astype(np.int64)
+    first_half = ptr[(blocks // 2) * n // blocks] / ptr[n]
+    print(f"entries in the first half of its {blocks} row blocks: {100 * first_half:.0f} % "
+          "(a thread taking a contiguous half of the blocks gets that share of the work)")
     x = np.random.default_rng(0).random(n)
     y, z, xx = np.zeros(n), np.zeros(n), np.zeros(n)
     diag, scratch, frozen = np.zeros(n), np.zeros(n), np.zeros(n)

@@ -225,6 +225,56 @@ def test_one_pass_assembly_matches_the_counting_pass(laplacian):
         numba.set_num_threads(before)
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_the_assembly_in_parts_is_the_counted_matrix_entry_for_entry(threads):
+    """On several threads the one-pass assembly fills parts of the rows at once, each into its
+    own region of the arrays, then moves the parts together. Cut into 1 to 4 parts (one of
+    them empty), with regions of the last system's shares, the result is the counting pass's
+    matrix; a region too small for its rows returns -1 (the step then counts first)."""
+    import numba
+    from mpsflow.pressure import assembly as A
+
+    pos, idx, kind, surface = tank_case()
+    re, n0, lam = lap_constants(3.1)
+    rng = np.random.default_rng(11)
+    moved = pos + 0.2 * L0 * rng.standard_normal(pos.shape)
+    flags = surface.copy()
+    flags[rng.random(pos.shape[0]) < 0.1] = 1
+    indptr, indices = neighbours(moved, 3.1 * L0)
+    fresh = assemble_ppe(moved, kind, flags, indptr, indices, re, n0, lam, RHO, KAPPA, DT)
+    row_of, particle = A.solved_rows(kind)
+    nrow, nnz = particle.shape[0], int(fresh.indptr[-1])
+    reached = A._connected_to_surface(moved, kind, flags, indptr, indices, re)
+    coef = 2.0 * moved.shape[1] / (lam * n0)
+    extra = RHO * KAPPA / DT ** 2
+    before = numba.get_num_threads()
+    numba.set_num_threads(threads)
+    try:
+        for parts in (1, 2, 3, 4):
+            capacity = int(1.25 * nnz) + 16 + int(np.max(np.diff(indptr))) + 1
+            a_ptr = fresh.indptr.copy()  # the "last step's" pointers the cuts come from
+            split, region = A._parts_of(a_ptr, nrow, capacity, min(parts, 3))
+            if parts == 4:  # the three parts with an empty one (no rows, no room) inserted
+                split, region = np.insert(split, 1, split[1]), np.insert(region, 1, region[1])
+            a_col, a_val = np.empty(capacity, np.uint32), np.empty(capacity)
+            count = A._fill_rows_in_parts(moved, kind, flags, row_of, particle, indptr,
+                                          indices, re, coef, extra, coef * n0 + extra,
+                                          reached, False, a_ptr, a_col, a_val, split, region)
+            assert count == nnz
+            np.testing.assert_array_equal(a_ptr, fresh.indptr)
+            np.testing.assert_array_equal(a_col[:nnz], fresh.columns)
+            np.testing.assert_array_equal(a_val[:nnz], fresh.values)
+        # A region that cannot hold its part's rows: -1.
+        region = np.array([0, 10, capacity], dtype=np.int64)
+        split = np.array([0, nrow // 2, nrow], dtype=np.int64)
+        assert A._fill_rows_in_parts(moved, kind, flags, row_of, particle, indptr, indices,
+                                     re, coef, extra, coef * n0 + extra, reached, False,
+                                     np.zeros(nrow + 1, np.uint32), a_col, a_val, split,
+                                     region) == -1
+    finally:
+        numba.set_num_threads(before)
+
+
 _COINCIDENT_SCRIPT = textwrap.dedent("""
     import itertools
     import numpy as np

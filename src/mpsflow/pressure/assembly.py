@@ -23,8 +23,12 @@ import scipy.sparse as sp
 
 from ..lattice import higher_order_laplacian_sum
 from .. import operators as _ops
-from ..operators import DUMMY, kernel, squared_distance
+from ..operators import DUMMY, kernel, squared_distance, team_count, team_first
 from .multigrid import CSR
+
+PARALLEL = False  # each variant of a kernel sees its own value (see operators.Kernel)
+PARTS_MIN_ROWS = 4096  # fewer rows: one thread fills them (a parallel region's start and the
+                       # moves cost more than the second thread gains)
 
 
 @nb.njit(cache=True)
@@ -101,18 +105,23 @@ def _row_counts(pos, surface, row_of, particle, indptr, indices, re):
     nrow = particle.shape[0]
     re2 = re * re
     counts = np.zeros(nrow, dtype=np.int32)
-    for r in nb.prange(nrow):
-        i = particle[r]
-        c = 1
-        if surface[i] == 0:
-            for m in range(indptr[i], indptr[i + 1]):
-                j = indices[m]
-                if row_of[j] < 0 or surface[j] != 0:
-                    continue
-                r2 = squared_distance(pos, i, j)
-                if r2 > 0.0 and r2 < re2:  # the test of row_entries_at and _fill_rows
-                    c += 1
-        counts[r] = c
+    # The rows are dealt to teams (operators.TEAMS): the fluid rows, with their full
+    # neighbourhoods, come first, the sparser wall rows after them.
+    teams, blocks, size = team_count(PARALLEL, nrow)
+    for t in nb.prange(teams):
+        for blk in range(team_first(t), blocks, teams):
+            for r in range(blk * size, min(nrow, (blk + 1) * size)):
+                i = particle[r]
+                c = 1
+                if surface[i] == 0:
+                    for m in range(indptr[i], indptr[i + 1]):
+                        j = indices[m]
+                        if row_of[j] < 0 or surface[j] != 0:
+                            continue
+                        r2 = squared_distance(pos, i, j)
+                        if r2 > 0.0 and r2 < re2:  # the test of row_entries_at, _fill_rows
+                            c += 1
+                counts[r] = c
     return counts
 
 
@@ -123,62 +132,65 @@ def _fill_rows(pos, kind, surface, row_of, particle, indptr, indices, re, coef, 
     The pair weight is w_ij (eq. 4), or re/r_ij^3 with ``higher_order`` (HL)."""
     nrow = particle.shape[0]
     re2 = re * re
-    for r in nb.prange(nrow):
-        i = particle[r]
-        start = a_ptr[r]
-        if surface[i] != 0:  # Dirichlet row: P_i = 0
-            a_col[start] = r
-            a_val[start] = dirichlet_diag
-            continue
-        m_out = start
-        diag_at = -1
-        diag = 0.0
-        for m in range(indptr[i], indptr[i + 1]):
-            j = indices[m]
-            if kind[j] == DUMMY:
-                continue
-            r2 = squared_distance(pos, i, j)
-            if not (r2 > 0.0 and r2 < re2):  # exactly the test of _row_counts
-                continue
-            if higher_order:
-                w = re / (r2 * np.sqrt(r2))  # HL: (5 - d) re / (n0 r^3), coef = (5 - d)/n0
-            else:
-                w = max(re / np.sqrt(r2) - 1.0, 0.0)  # eq. (4)
-            diag += coef * w
-            if surface[j] == 0:
-                if diag_at < 0 and j > i:
+    teams, blocks, size = team_count(PARALLEL, nrow)  # dealt as in _row_counts
+    for t in nb.prange(teams):
+        for blk in range(team_first(t), blocks, teams):
+            for r in range(blk * size, min(nrow, (blk + 1) * size)):
+                i = particle[r]
+                start = a_ptr[r]
+                if surface[i] != 0:  # Dirichlet row: P_i = 0
+                    a_col[start] = r
+                    a_val[start] = dirichlet_diag
+                    continue
+                m_out = start
+                diag_at = -1
+                diag = 0.0
+                for m in range(indptr[i], indptr[i + 1]):
+                    j = indices[m]
+                    if kind[j] == DUMMY:
+                        continue
+                    r2 = squared_distance(pos, i, j)
+                    if not (r2 > 0.0 and r2 < re2):  # exactly the test of _row_counts
+                        continue
+                    if higher_order:
+                        # HL: (5 - d) re / (n0 r^3), with coef = (5 - d) / n0
+                        w = re / (r2 * np.sqrt(r2))
+                    else:
+                        w = max(re / np.sqrt(r2) - 1.0, 0.0)  # eq. (4)
+                    diag += coef * w
+                    if surface[j] == 0:
+                        if diag_at < 0 and j > i:
+                            diag_at = m_out
+                            m_out += 1
+                        a_col[m_out] = row_of[j]
+                        a_val[m_out] = -coef * w
+                        m_out += 1
+                if diag_at < 0:
                     diag_at = m_out
-                    m_out += 1
-                a_col[m_out] = row_of[j]
-                a_val[m_out] = -coef * w
-                m_out += 1
-        if diag_at < 0:
-            diag_at = m_out
-        diag += diag_extra
-        if not reached[i]:
-            diag *= 2.0
-        a_col[diag_at] = r
-        a_val[diag_at] = diag
+                diag += diag_extra
+                if not reached[i]:
+                    diag *= 2.0
+                a_col[diag_at] = r
+                a_val[diag_at] = diag
 
 
 @nb.njit(cache=True)
-def _fill_rows_once(pos, kind, surface, row_of, particle, indptr, indices, re, coef,
-                    diag_extra, dirichlet_diag, reached, higher_order, a_ptr, a_col, a_val):
-    """The one-thread assembly in one pass: each row written where the last ended, so no
-    counting pass (:func:`_row_counts`) is needed; the same entries in the same order as
-    :func:`_fill_rows`. Returns the entry count, or -1 where a row might not fit in the arrays
-    (the caller then counts first). The test is on the row's bound, 1 + its neighbour count,
-    so the loop over the pairs has none.
+def _fill_row_range(pos, kind, surface, row_of, particle, indptr, indices, re, coef,
+                    diag_extra, dirichlet_diag, reached, higher_order, a_ptr, a_col, a_val,
+                    lo, hi, start, cap):
+    """Rows lo .. hi - 1 in one pass, each written where the last ended, from entry ``start``
+    on and never at or past entry ``cap``; a_ptr[r + 1] is the end of row r (a_ptr[lo] is the
+    caller's). The same entries in the same order as :func:`_fill_rows`, so no counting pass
+    (:func:`_row_counts`) is needed. Returns the end, or -1 where a row might not fit (the
+    caller then counts first). The test is on the row's bound, 1 + its neighbour count, so the
+    loop over the pairs has none.
 
     The row body is :func:`_fill_rows`'s, written out again: shared through a row helper
     inlined by Numba, the one pass took 46 against 16 us at 584 particles and 512 against
     205 us at 4,640 (``benchmarks/pair_loop_forms.py``; see operators.SHARED_SUMS)."""
-    nrow = particle.shape[0]
     re2 = re * re
-    cap = a_col.shape[0]
-    a_ptr[0] = 0
-    end = 0
-    for r in range(nrow):
+    end = start
+    for r in range(lo, hi):
         i = particle[r]
         start = end
         if start + 1 + (indptr[i + 1] - indptr[i]) > cap:
@@ -222,6 +234,70 @@ def _fill_rows_once(pos, kind, surface, row_of, particle, indptr, indices, re, c
         end = m_out
         a_ptr[r + 1] = end
     return end
+
+
+@nb.njit(cache=True)
+def _fill_rows_once(pos, kind, surface, row_of, particle, indptr, indices, re, coef,
+                    diag_extra, dirichlet_diag, reached, higher_order, a_ptr, a_col, a_val):
+    """The one-thread assembly in one pass (:func:`_fill_row_range` over every row). Returns
+    the entry count, or -1 where a row might not fit in the arrays."""
+    a_ptr[0] = 0
+    return _fill_row_range(pos, kind, surface, row_of, particle, indptr, indices, re, coef,
+                           diag_extra, dirichlet_diag, reached, higher_order, a_ptr, a_col,
+                           a_val, 0, particle.shape[0], 0, a_col.shape[0])
+
+
+@kernel
+def _fill_rows_in_parts(pos, kind, surface, row_of, particle, indptr, indices, re, coef,
+                        diag_extra, dirichlet_diag, reached, higher_order, a_ptr, a_col, a_val,
+                        split, region):
+    """The one-pass assembly on several threads: part k fills rows split[k] .. split[k+1] - 1
+    into entries region[k] .. region[k+1] - 1 (:func:`_fill_row_range`), the parts at once;
+    then the parts are moved down, one after another, to follow each other. The same arrays
+    as :func:`_fill_rows_once` (and so as :func:`_fill_rows`). Returns the entry count, or -1
+    where a part's rows might not fit in its region.
+
+    Why: on two threads the counting pass and the fill together took as long as the one-pass
+    fill on one (11.5 against 11.3 ms a step at 109,346 particles in 3D); the moves cost one
+    copy of the entries after the first part."""
+    parts = split.shape[0] - 1
+    ends = np.empty(parts, dtype=np.int64)
+    for k in nb.prange(parts):
+        ends[k] = _fill_row_range(pos, kind, surface, row_of, particle, indptr, indices, re,
+                                  coef, diag_extra, dirichlet_diag, reached, higher_order,
+                                  a_ptr, a_col, a_val, split[k], split[k + 1], region[k],
+                                  region[k + 1])
+    for k in range(parts):
+        if ends[k] < 0:
+            return -1
+    a_ptr[0] = 0
+    cur = ends[0]
+    for k in range(1, parts):
+        src = region[k]
+        count = ends[k] - src
+        for m in range(count):  # forward: the destination never lies above the source
+            a_col[cur + m] = a_col[src + m]
+            a_val[cur + m] = a_val[src + m]
+        shift = src - cur
+        for r in range(split[k], split[k + 1]):
+            a_ptr[r + 1] -= shift
+        cur += count
+    return cur
+
+
+def _parts_of(a_ptr: np.ndarray, nrow: int, capacity: int, parts: int):
+    """Rows and regions of :func:`_fill_rows_in_parts`: the rows cut where the last step's
+    matrix (``a_ptr``, still in the buffers) had equal shares of the entries, and each part's
+    region the same share of the arrays' capacity (a quarter more than last step's entries,
+    AssemblyBuffers.take), so every part has the same room to grow."""
+    last = int(a_ptr[nrow])
+    targets = (last * np.arange(parts + 1)) // parts
+    split = np.searchsorted(a_ptr[: nrow + 1], targets).astype(np.int64)
+    split[0], split[-1] = 0, nrow
+    split = np.maximum.accumulate(split)
+    region = (capacity * a_ptr[split].astype(np.float64) / max(last, 1)).astype(np.int64)
+    region[0], region[-1] = 0, capacity
+    return split, np.maximum.accumulate(region)
 
 
 @nb.njit(cache=True)
@@ -341,13 +417,24 @@ def assemble_ppe(pos, kind, surface, indptr, indices, re_lap, n0_lap, lam, densi
     else:
         dirichlet_diag = coef * n0_lap + diag_extra
     nnz = -1
-    if _ops._thread_count() == 1 and buffers.columns.shape[0] > 0:
-        # One thread: one pass into the arrays of the last step (the counting pass is a
-        # tenth of a small case's step); a step that needs more room counts first below.
+    threads = _ops._thread_count()
+    if buffers.columns.shape[0] > 0:
+        # One pass into the arrays of the last step (the counting pass is a tenth of a small
+        # case's step); a step that needs more room counts first below. On several threads
+        # the rows are cut into one part per thread where the last step's matrix (still in
+        # the buffers when the row count is the same) had equal shares of the entries.
+        same_rows = buffers.indptr.shape[0] == nrow + 1
         a_ptr = buffers.rows(nrow)
-        nnz = _fill_rows_once(pos, kind, surface, row_of, particle, indptr, indices, re_lap,
-                              coef, diag_extra, dirichlet_diag, reached, higher_order, a_ptr,
-                              buffers.columns, buffers.values)
+        if threads == 1 or nrow < PARTS_MIN_ROWS or not same_rows:
+            nnz = _fill_rows_once(pos, kind, surface, row_of, particle, indptr, indices,
+                                  re_lap, coef, diag_extra, dirichlet_diag, reached,
+                                  higher_order, a_ptr, buffers.columns, buffers.values)
+        else:
+            split, region = _parts_of(a_ptr, nrow, buffers.columns.shape[0], threads)
+            nnz = _fill_rows_in_parts(pos, kind, surface, row_of, particle, indptr, indices,
+                                      re_lap, coef, diag_extra, dirichlet_diag, reached,
+                                      higher_order, a_ptr, buffers.columns, buffers.values,
+                                      split, region)
         if nnz >= 0:
             a_col, a_val = buffers.columns[:nnz], buffers.values[:nnz]
     if nnz < 0:

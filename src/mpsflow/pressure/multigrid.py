@@ -27,7 +27,7 @@ import numba as nb
 import numpy as np
 import scipy.sparse as sp
 
-from ..operators import kernel
+from ..operators import TEAMS, kernel, team_first
 
 PARALLEL = False  # each variant of a kernel sees its own value (see operators.Kernel)
 
@@ -60,6 +60,16 @@ def _dot_range(a, b, lo, hi):
 # otherwise, with the same blocks and the same order of summation, so both variants give the
 # same bits. No separate block kernels: every level of compiled calls is optimised again
 # inside its caller, so a shallow chain compiles faster.
+#
+# The parallel row loops (products, residuals, Gauss-Seidel sweeps) deal their blocks to the
+# TEAMS teams of operators (team t takes blocks team_first(t), + TEAMS, ...; with 2 threads one
+# takes the even blocks, the other the odd ones) instead of giving each thread a contiguous
+# half. The entries are not spread evenly over the rows: the fluid rows, with full
+# neighbourhoods, come before the sparser wall rows, and a surface row holds only its
+# diagonal. On the 3D column's PPE (109,346 particles) the first half of the blocks held 74 %
+# of the entries, and two threads gained 1.42x on a product; dealt, 1.9x
+# (benchmarks/thread_ceiling.py --captured 3d:0.01). The blocks, and so every value, are the
+# same either way. _dot's blocks hold equal rows and so equal work: it keeps the halves.
 #
 # A constant argument of a call between compiled functions is typed as a literal, and the
 # callee is compiled once per literal value. So ranges start at ``n - n`` and the sign of
@@ -102,8 +112,10 @@ def _apply(ptr, idx, val, x, b, r, sign):
     n = ptr.shape[0] - 1
     nb_ = _block_count(n)
     if PARALLEL and nb_ > 1:
-        for c in nb.prange(nb_):
-            _residual_range(ptr, idx, val, x, b, r, c * n // nb_, (c + 1) * n // nb_, sign)
+        for t in nb.prange(TEAMS):  # blocks dealt to teams: see the note above _dot
+            for c in range(team_first(t), nb_, TEAMS):
+                _residual_range(ptr, idx, val, x, b, r, c * n // nb_, (c + 1) * n // nb_,
+                                sign)
     else:
         _residual_range(ptr, idx, val, x, b, r, n - n, n, sign)
 
@@ -148,9 +160,10 @@ def _hybrid_gauss_seidel(ptr, idx, val, diag, x, b, frozen, backward):
     for i in range(n):  # a loop, not frozen[:] = x: no shape-check code to compile
         frozen[i] = x[i]
     if PARALLEL:
-        for c in nb.prange(nb_):
-            _gauss_seidel_range(ptr, idx, val, diag, x, b, frozen, c * n // nb_,
-                                (c + 1) * n // nb_, backward)
+        for t in nb.prange(TEAMS):
+            for c in range(team_first(t), nb_, TEAMS):
+                _gauss_seidel_range(ptr, idx, val, diag, x, b, frozen, c * n // nb_,
+                                    (c + 1) * n // nb_, backward)
     else:
         for c in range(nb_):
             _gauss_seidel_range(ptr, idx, val, diag, x, b, frozen, c * n // nb_,
@@ -178,9 +191,10 @@ def _forward_sweep_from_zero(ptr, idx, val, diag, x, b):
     n = ptr.shape[0] - 1
     nb_ = _block_count(n)
     if PARALLEL and nb_ > 1:
-        for c in nb.prange(nb_):
-            _sweep_from_zero_range(ptr, idx, val, diag, x, b, c * n // nb_,
-                                   (c + 1) * n // nb_)
+        for t in nb.prange(TEAMS):
+            for c in range(team_first(t), nb_, TEAMS):
+                _sweep_from_zero_range(ptr, idx, val, diag, x, b, c * n // nb_,
+                                       (c + 1) * n // nb_)
     else:
         for c in range(nb_):
             _sweep_from_zero_range(ptr, idx, val, diag, x, b, c * n // nb_,
