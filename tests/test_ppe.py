@@ -275,6 +275,39 @@ def test_the_assembly_in_parts_is_the_counted_matrix_entry_for_entry(threads):
         numba.set_num_threads(before)
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_the_flood_fill_in_several_queues_reaches_what_one_queue_reaches(threads):
+    """The path-to-a-Dirichlet-particle flood (mps.c's rule for the diagonal) on several
+    threads, each from its own run of the surface particles: on blocks of fluid with gaps
+    between them, some with surface particles and some without, it marks exactly the
+    particles that the one-queue fill marks, for 1 to 4 queues."""
+    import numba
+    from mpsflow.pressure import assembly as A
+
+    re, n0, lam = lap_constants(2.1)
+    blocks = [block(5, 5)[0] + np.array([dx, 0.0]) for dx in (0.0, 0.1, 0.2, 0.3)]
+    pos = np.vstack(blocks)  # four 5 x 5 blocks, 0.05 m apart: four clusters
+    kind = np.zeros(pos.shape[0], dtype=np.int8)
+    rng = np.random.default_rng(3)
+    before = numba.get_num_threads()
+    numba.set_num_threads(threads)
+    try:
+        for trial in range(6):
+            surface = np.zeros(pos.shape[0], dtype=np.int8)
+            for cluster in rng.choice(4, size=1 + trial % 3, replace=False):  # 1 to 3 seeded
+                surface[25 * cluster + rng.choice(25, size=1 + trial % 2, replace=False)] = 1
+            indptr, indices = neighbours(pos, re)
+            one = A._connected_to_surface(pos, kind, surface, indptr, indices, re)
+            assert 0 < one.sum() < pos.shape[0]
+            for queues in (1, 2, 3, 4):
+                queue = np.empty((queues, pos.shape[0]), dtype=np.int32)
+                several = A._connected_in_queues(pos, kind, surface, indptr, indices, re,
+                                                 queue)
+                np.testing.assert_array_equal(several, one)
+    finally:
+        numba.set_num_threads(before)
+
+
 _COINCIDENT_SCRIPT = textwrap.dedent("""
     import itertools
     import numpy as np

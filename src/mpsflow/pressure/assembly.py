@@ -59,6 +59,50 @@ def _connected_to_surface(pos, kind, surface, indptr, indices, re):
     return reached
 
 
+@kernel
+def _connected_in_queues(pos, kind, surface, indptr, indices, re, queue):
+    """:func:`_connected_to_surface` on several threads: the surface particles are cut into
+    one run per row of ``queue`` (queues x particles), and each thread floods from its run
+    with a queue of its own. All share ``reached``: a thread that reads a particle as not yet
+    reached while another marks it may queue it too, so a particle is at worst visited twice;
+    none is missed, since whoever marks it queues it. The reached set is the flood's closure
+    whatever the order, so the result is the one-thread fill's. (Each thread queues a
+    particle at most once and never a seed, so a row of ``queue`` never overflows.)"""
+    n = pos.shape[0]
+    reached = np.zeros(n, dtype=np.bool_)
+    seeds = 0
+    for i in range(n):
+        if kind[i] != DUMMY and surface[i] == 1:
+            reached[i] = True
+            seeds += 1
+    starts = np.empty(seeds, dtype=np.int32)
+    k = 0
+    for i in range(n):
+        if reached[i]:
+            starts[k] = i
+            k += 1
+    queues = queue.shape[0]
+    re2 = re * re
+    for q in nb.prange(queues):
+        tail = 0
+        for s in range(q * seeds // queues, (q + 1) * seeds // queues):
+            queue[q, tail] = starts[s]
+            tail += 1
+        head = 0
+        while head < tail:
+            i = queue[q, head]
+            head += 1
+            for m in range(indptr[i], indptr[i + 1]):
+                j = indices[m]
+                if reached[j] or kind[j] == DUMMY:
+                    continue
+                if squared_distance(pos, i, j) < re2:
+                    reached[j] = True
+                    queue[q, tail] = j
+                    tail += 1
+    return reached
+
+
 @nb.njit(cache=True)
 def solved_rows(kind):
     """Row of each particle in the PPE system (-1 for dummies) and the particle of each row.
@@ -369,6 +413,13 @@ class AssemblyBuffers:
         self.indptr = np.zeros(0, dtype=np.uint32)
         self.columns = np.zeros(0, dtype=np.uint32)
         self.values = np.zeros(0)
+        self._queue = np.zeros((0, 0), dtype=np.int32)
+
+    def queue(self, queues: int, n: int) -> np.ndarray:
+        """The flood fill's queues on several threads (:func:`_connected_in_queues`)."""
+        if self._queue.shape != (queues, n):
+            self._queue = np.empty((queues, n), dtype=np.int32)
+        return self._queue
 
     def rows(self, nrow: int) -> np.ndarray:
         if self.indptr.shape[0] != nrow + 1:
@@ -404,10 +455,15 @@ def assemble_ppe(pos, kind, surface, indptr, indices, re_lap, n0_lap, lam, densi
     coef = (5.0 - d) / n0_lap if higher_order else 2.0 * d / (lam * n0_lap)
     diag_extra = density * compressibility / (dt * dt)
     row_of, particle = solved_rows(kind) if rows is None else rows
-    if reached is None:
-        reached = _connected_to_surface(pos, kind, surface, indptr, indices, re_lap)
-    nrow = particle.shape[0]
     buffers = buffers or AssemblyBuffers()
+    threads = _ops._thread_count()
+    if reached is None:
+        if threads > 1 and pos.shape[0] >= PARTS_MIN_ROWS:
+            reached = _connected_in_queues(pos, kind, surface, indptr, indices, re_lap,
+                                           buffers.queue(threads, pos.shape[0]))
+        else:
+            reached = _connected_to_surface(pos, kind, surface, indptr, indices, re_lap)
+    nrow = particle.shape[0]
     # Dirichlet rows get the diagonal of a fully supported inner row rather than 1: a particle
     # that changes between surface and inner then keeps the scale of its row, and a multigrid
     # hierarchy built before the change stays a good preconditioner after it.
@@ -417,7 +473,6 @@ def assemble_ppe(pos, kind, surface, indptr, indices, re_lap, n0_lap, lam, densi
     else:
         dirichlet_diag = coef * n0_lap + diag_extra
     nnz = -1
-    threads = _ops._thread_count()
     if buffers.columns.shape[0] > 0:
         # One pass into the arrays of the last step (the counting pass is a tenth of a small
         # case's step); a step that needs more room counts first below. On several threads
