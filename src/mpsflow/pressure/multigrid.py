@@ -68,8 +68,11 @@ def _dot_range(a, b, lo, hi):
 # neighbourhoods, come before the sparser wall rows, and a surface row holds only its
 # diagonal. On the 3D column's PPE (109,346 particles) the first half of the blocks held 74 %
 # of the entries, and two threads gained 1.42x on a product; dealt, 1.9x
-# (benchmarks/thread_ceiling.py --captured 3d:0.01). The blocks, and so every value, are the
-# same either way. _dot's blocks hold equal rows and so equal work: it keeps the halves.
+# (benchmarks/thread_ceiling.py --captured 3d:0.01). Only a matrix whose entries are uneven
+# in that way is dealt (_uneven): on the 2D column's, where the halves hold 52 % and 48 %,
+# contiguous halves were the faster (the 2D bench at 56,864 particles, 25.2-25.5 against
+# 26.4-28.9 ms a step on two threads). The blocks, and so every value, are the same either
+# way. _dot's blocks hold equal rows and so equal work: it keeps the halves.
 #
 # A constant argument of a call between compiled functions is typed as a literal, and the
 # callee is compiled once per literal value. So ranges start at ``n - n`` and the sign of
@@ -97,6 +100,15 @@ def _dot(a, b):
 
 
 @nb.njit(cache=True)
+def _uneven(ptr, n, nb_):
+    """Whether the first half of the nb_ row blocks holds less than 40 % or more than 60 % of
+    the entries: the row loops then deal their blocks to teams (see the note above _dot)."""
+    half = ptr[(nb_ // 2) * n // nb_]
+    total = ptr[n]
+    return 5 * half < 2 * total or 5 * half > 3 * total
+
+
+@nb.njit(cache=True)
 def _residual_range(ptr, idx, val, x, b, r, lo, hi, sign):
     """r = b - A x (sign = -1) or r = A x (sign = +1, b unused) on rows lo..hi."""
     for i in range(lo, hi):
@@ -112,8 +124,13 @@ def _apply(ptr, idx, val, x, b, r, sign):
     n = ptr.shape[0] - 1
     nb_ = _block_count(n)
     if PARALLEL and nb_ > 1:
-        for t in nb.prange(TEAMS):  # blocks dealt to teams: see the note above _dot
-            for c in range(team_first(t), nb_, TEAMS):
+        if _uneven(ptr, n, nb_):
+            for t in nb.prange(TEAMS):  # blocks dealt to teams: see the note above _dot
+                for c in range(team_first(t), nb_, TEAMS):
+                    _residual_range(ptr, idx, val, x, b, r, c * n // nb_,
+                                    (c + 1) * n // nb_, sign)
+        else:
+            for c in nb.prange(nb_):
                 _residual_range(ptr, idx, val, x, b, r, c * n // nb_, (c + 1) * n // nb_,
                                 sign)
     else:
@@ -159,11 +176,15 @@ def _hybrid_gauss_seidel(ptr, idx, val, diag, x, b, frozen, backward):
         return
     for i in range(n):  # a loop, not frozen[:] = x: no shape-check code to compile
         frozen[i] = x[i]
-    if PARALLEL:
+    if PARALLEL and _uneven(ptr, n, nb_):
         for t in nb.prange(TEAMS):
             for c in range(team_first(t), nb_, TEAMS):
                 _gauss_seidel_range(ptr, idx, val, diag, x, b, frozen, c * n // nb_,
                                     (c + 1) * n // nb_, backward)
+    elif PARALLEL:
+        for c in nb.prange(nb_):
+            _gauss_seidel_range(ptr, idx, val, diag, x, b, frozen, c * n // nb_,
+                                (c + 1) * n // nb_, backward)
     else:
         for c in range(nb_):
             _gauss_seidel_range(ptr, idx, val, diag, x, b, frozen, c * n // nb_,
@@ -190,11 +211,15 @@ def _forward_sweep_from_zero(ptr, idx, val, diag, x, b):
     break's matrix, benchmarks/pair_loop_forms.py)."""
     n = ptr.shape[0] - 1
     nb_ = _block_count(n)
-    if PARALLEL and nb_ > 1:
+    if PARALLEL and nb_ > 1 and _uneven(ptr, n, nb_):
         for t in nb.prange(TEAMS):
             for c in range(team_first(t), nb_, TEAMS):
                 _sweep_from_zero_range(ptr, idx, val, diag, x, b, c * n // nb_,
                                        (c + 1) * n // nb_)
+    elif PARALLEL and nb_ > 1:
+        for c in nb.prange(nb_):
+            _sweep_from_zero_range(ptr, idx, val, diag, x, b, c * n // nb_,
+                                   (c + 1) * n // nb_)
     else:
         for c in range(nb_):
             _sweep_from_zero_range(ptr, idx, val, diag, x, b, c * n // nb_,
