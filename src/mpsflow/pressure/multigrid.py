@@ -70,9 +70,10 @@ def _dot_range(a, b, lo, hi):
 # of the entries, and two threads gained 1.42x on a product; dealt, 1.9x
 # (benchmarks/thread_ceiling.py --captured 3d:0.01). Only a matrix whose entries are uneven
 # in that way is dealt (_uneven): on the 2D column's, where the halves hold 52 % and 48 %,
-# contiguous halves were the faster (the 2D bench at 56,864 particles, 25.2-25.5 against
-# 26.4-28.9 ms a step on two threads). The blocks, and so every value, are the same either
-# way. _dot's blocks hold equal rows and so equal work: it keeps the halves.
+# contiguous halves were the faster in one sitting (the 2D bench at 56,864 particles: 25.2
+# and 25.5 against 26.4 and 28.9 ms a step on two threads). The blocks, and so every value,
+# are the same either way. _dot's blocks hold equal rows and so equal work: it keeps the
+# halves.
 #
 # A constant argument of a call between compiled functions is typed as a literal, and the
 # callee is compiled once per literal value. So ranges start at ``n - n`` and the sign of
