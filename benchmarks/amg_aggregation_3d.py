@@ -25,10 +25,8 @@ import numba as nb
 import numpy as np
 import scipy.sparse as sp
 
-from mpsflow import Simulation, load_case
-from mpsflow.pressure import assemble_ppe
 from mpsflow.pressure import multigrid as M
-from mpsflow.studies.bench import case_overrides
+from mpsflow.studies.bench import captured_ppe
 
 
 def aggregation_levels(smooth: bool):
@@ -55,19 +53,8 @@ def main() -> None:
     ap.add_argument("--size", default="3d:0.01")
     args = ap.parse_args()
     nb.set_num_threads(1)
-    name, overrides = case_overrides(args.size)
-    case = load_case(name, {**overrides, "time.end_time": 3 * overrides["time.dt"],
-                            "output.figures": False, "output.hdf5": False})
-    sim = Simulation(case)
-    sim.run()
-    st, p, d = sim.stepper, sim.particles, sim.stepper.derived
-    nl = st.neighbors.update(p.position)
-    system = assemble_ppe(p.position, p.kind, p.surface, nl.indptr, nl.indices,
-                          d.re_laplacian, d.n0_laplacian, d.lam, case.physics.density,
-                          case.scheme.compressibility, case.time.dt, st.rows,
-                          laplacian=case.scheme.laplacian, spacing=d.spacing)
+    _, system, b = captured_ppe(args.size)
     a = system.csr
-    b = a.to_scipy() @ p.pressure_raw[system.particle]
     classical = M.ruge_stuben_levels
     builders = {"classical (mpsflow)": classical,
                 "smoothed aggregation": aggregation_levels(True),

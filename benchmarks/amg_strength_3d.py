@@ -17,10 +17,8 @@ import time
 
 import pyamg.strength
 
-from mpsflow import Simulation, load_case
-from mpsflow.pressure import assemble_ppe
 from mpsflow.pressure.multigrid import Hierarchy
-from mpsflow.studies.bench import case_overrides
+from mpsflow.studies.bench import captured_ppe
 
 
 def main() -> None:
@@ -29,18 +27,8 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=3)
     ap.add_argument("--theta", type=float, nargs="+", default=[0.25, 0.5])
     args = ap.parse_args()
-    name, overrides = case_overrides(args.size)
-    case = load_case(name, {**overrides, "time.end_time": args.steps * overrides["time.dt"]})
-    sim = Simulation(case)
-    sim.run()
-    st, p, d = sim.stepper, sim.particles, sim.stepper.derived
-    nl = st.neighbors.update(p.position)
-    system = assemble_ppe(p.position, p.kind, p.surface, nl.indptr, nl.indices,
-                          d.re_laplacian, d.n0_laplacian, d.lam, case.physics.density,
-                          case.scheme.compressibility, case.time.dt, st.rows,
-                          laplacian=case.scheme.laplacian, spacing=d.spacing)
+    _, system, b = captured_ppe(args.size, args.steps)
     a = system.csr
-    b = a.to_scipy() @ p.pressure_raw[system.particle]
     strength = pyamg.strength.classical_strength_of_connection
     for theta in args.theta:
         # ruge_stuben_levels imports the strength function at call time: patch it there

@@ -159,25 +159,12 @@ def main() -> None:
 
 def captured(size: str, repeat: int) -> None:
     """Time mpsflow's PPE solver pieces on the system of one step of benchmark ``size``."""
-    from mpsflow import Simulation, load_case
-    from mpsflow.pressure import assemble_ppe
     from mpsflow.pressure import multigrid as M
-    from mpsflow.studies.bench import case_overrides
+    from mpsflow.studies.bench import captured_ppe
 
     nb.set_num_threads(1)
-    name, overrides = case_overrides(size)
-    case = load_case(name, {**overrides, "time.end_time": 3 * overrides["time.dt"],
-                            "output.figures": False})
-    sim = Simulation(case)
-    sim.run()
-    st, p, d = sim.stepper, sim.particles, sim.stepper.derived
-    nl = st.neighbors.update(p.position)
-    system = assemble_ppe(p.position, p.kind, p.surface, nl.indptr, nl.indices,
-                          d.re_laplacian, d.n0_laplacian, d.lam, case.physics.density,
-                          case.scheme.compressibility, case.time.dt, st.rows,
-                          laplacian=case.scheme.laplacian, spacing=d.spacing)
+    _, system, b = captured_ppe(size)
     a = system.csr
-    b = a.to_scipy() @ p.pressure_raw[system.particle]
     h = M.Hierarchy.build(a)
     n, nnz = a.size, a.data.shape[0]
     matrix_mb = (nnz * 12 + (n + 1) * 4) / 1e6  # float64 values, uint32 indices and pointers

@@ -74,6 +74,29 @@ def case_overrides(size: str) -> tuple[str, dict]:
                   "scheme.compressibility": BENCH_COMPRESSIBILITY}
 
 
+def captured_ppe(size: str, steps: int = 3):
+    """(case, PPE system, right-hand side) of benchmark ``size`` after ``steps`` steps: the
+    system its last step assembles, and b = A p from the run's raw pressure, so that a solve
+    from zero has a known answer. For the solver benchmarks (benchmarks/thread_ceiling.py,
+    amg_strength_3d.py, amg_aggregation_3d.py); it runs on the current Numba thread count."""
+    from ..config import load_case
+    from ..pressure import assemble_ppe
+    from ..simulation import Simulation
+
+    name, overrides = case_overrides(size)
+    case = load_case(name, {**overrides, "time.end_time": steps * overrides["time.dt"],
+                            "output.hdf5": False})
+    sim = Simulation(case)
+    sim.run()
+    st, p, d = sim.stepper, sim.particles, sim.stepper.derived
+    nl = st.neighbors.update(p.position)
+    system = assemble_ppe(p.position, p.kind, p.surface, nl.indptr, nl.indices,
+                          d.re_laplacian, d.n0_laplacian, d.lam, case.physics.density,
+                          case.scheme.compressibility, case.time.dt, st.rows,
+                          laplacian=case.scheme.laplacian, spacing=d.spacing)
+    return case, system, system.csr.to_scipy() @ p.pressure_raw[system.particle]
+
+
 class StepClock:
     """A Simulation callback for the benchmark workers: the wall time of every step after
     ``warmup`` steps, their PPE iterations, and at the warm-up's end the CPU time, the phase
