@@ -588,7 +588,7 @@ def bore_state(directory: Path, case: CaseConfig, T: float) -> tuple[float, floa
     gaps = np.flatnonzero(np.diff(ys) > 2 * l0)
     top = float(ys[gaps[0]] if gaps.size else ys[-1])
     layer = column & (pos[:, 1] <= top)
-    depth = top + 0.5 * l0 - 0.5 * l0  # upper face of the top particle minus the floor's face
+    depth = top  # the top particle's upper face (top + l0/2) minus the floor's face (l0/2)
     u = float(vel[layer, 0].mean())
     return depth / H, u, (depth + u * u / (2 * g)) / H
 
