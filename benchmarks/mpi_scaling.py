@@ -6,8 +6,9 @@ on N ranks, one Numba thread per rank, timed step by step after a warm-up.
 
 Per rank count: ms per step (mean of the timed steps), the speed-up over 1 rank, the parallel
 efficiency, PPE iterations, the ghosts per rank, the halo traffic per step (bytes sent in ghost
-refreshes, summed over ranks, and the messages), and where rank 0's step went (halo set-up and
-gather, neighbours, assembly, solve, the rest). 1 rank is the one-process solver
+refreshes, summed over ranks, and the messages), and where rank 0's step went (halo: the
+decomposition, the last refreshes and the reductions of the records; neighbours, assembly,
+solve, the rest). 1 rank is the one-process solver
 (``cg-amg``); N ranks use ``solver.mpi_method`` (default the built-in ``cg-block-amg``; pass
 ``--method petsc-gamg`` where petsc4py is installed, with ``--mpiexec`` naming the launcher of
 the MPI it was built against). Writes mpi.json and mpi.md to ``--out``.
@@ -95,7 +96,7 @@ def main() -> None:
              f"N > 1 ranks solve with `{args.method}`.", "",
              "| ranks | ms/step | speed-up | efficiency | PPE iterations | preconditioner builds | "
              "ghosts per rank | "
-             "halo MB/step | exchanges/step | messages/exchange | rank 0: halo+gather | neighbours | assembly | "
+             "halo MB/step | exchanges/step | messages/exchange | rank 0: halo | neighbours | assembly | "
              "solve | rest |", "|" + "---|" * 15]
     for r in rows:
         s = r["shares"]

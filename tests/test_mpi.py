@@ -58,7 +58,21 @@ def test_migration_and_halo_exchange(ranks):
     assert sorted(int(r) for r in re.findall(r"ok (\d+)", done.stdout)) == list(range(ranks))
 
 
-def _serial(name: str, steps: int, preset: str | None, overrides: dict):
+@pytest.mark.parametrize("ranks", [2, 3])
+def test_paths_to_the_surface_that_cross_the_cuts_again_and_again(ranks):
+    """The flood fill over the ranks finds the one-process answer for a chain that winds
+    across every cut (several rounds of exchanges: 7 on 2 ranks, 13 on 3) and leaves a block
+    without surface particles unreached (tests/mpi/reached_check.py)."""
+    done = mpirun(ranks, str(HERE / "reached_check.py"))
+    assert done.returncode == 0, done.stderr[-2000:]
+    import re
+
+    found = re.findall(r"ok (\d+) (\d+)", done.stdout)
+    assert sorted(int(r) for r, _ in found) == list(range(ranks))
+    assert min(int(k) for _, k in found) > 2  # the paths needed several rounds
+
+
+def _serial_run(name: str, steps: int, preset: str | None, overrides: dict) -> Simulation:
     case = load_case(name, {"output.vtu": False, "output.hdf5": False,
                             "output.figures": False, **overrides}, preset=preset)
     case = load_case(name, {"output.vtu": False, "output.hdf5": False,
@@ -66,7 +80,11 @@ def _serial(name: str, steps: int, preset: str | None, overrides: dict):
                             "time.end_time": steps * case.time.dt}, preset=preset)
     sim = Simulation(case, output_dir=None)
     sim.run()
-    return sim.particles
+    return sim
+
+
+def _serial(name: str, steps: int, preset: str | None, overrides: dict):
+    return _serial_run(name, steps, preset, overrides).particles
 
 
 @pytest.mark.parametrize("name,preset,steps", [
@@ -97,6 +115,110 @@ def test_two_ranks_give_the_particles_of_one(tmp_path, name, preset, steps):
     assert np.abs(two["velocity"] - one.velocity).max() < 1e-9 * l0 / case.time.dt
     assert np.abs(two["pressure_raw"] - one.pressure_raw).max() < 1e-6 * head
     assert np.array_equal(two["surface"], one.surface)
+
+
+# Every kind of instrument, and gravity tilted so that the potential energy sums g . r.
+INSTRUMENTS = [
+    'instruments.pressure_probes=[{name="P1", position=[0.02, 0.05]}, '
+    '{name="P2", position=[0.3, -0.0125], face=0.04, normal=[0.0, 1.0]}]',
+    'instruments.height_gauges=[{name="H1", x=0.1}, {name="H2", x=0.3}]',
+    'instruments.wall_forces=[{name="F1", lower=[-0.1, -0.1], upper=[0.01, 0.3]}]',
+    "physics.gravity=[0.5, -9.8]", "solver.rtol=1e-12"]
+
+
+def test_two_ranks_record_the_rows_and_readings_of_one_without_gathering(tmp_path):
+    """The ranks reduce the diagnostics and the instruments (point and face probes, gauges, a
+    wall force, the energies) over their own particles, so rank 0 takes the particles once,
+    at the end, and its rows and readings are those of one process: counts exactly, lengths
+    within 1e-9 l0, pressures within 1e-6 rho g H, energies within 1e-9 (measured: 4e-15 m,
+    1e-7 Pa, 1e-13 relative; the differences are the order of summation)."""
+    from mpsflow.config import parse_assignment
+
+    sim = _serial_run("dam-break", 100, None, dict(parse_assignment(a) for a in INSTRUMENTS))
+    out = tmp_path / "two.npz"
+    done = mpirun(2, str(HERE / "run_case.py"), "dam-break", "100", str(out), *INSTRUMENTS)
+    assert done.returncode == 0, done.stderr[-2000:]
+    two = np.load(out)
+    assert int(two["ranks"]) == 2 and int(two["gathers"]) == 1
+    case = sim.case
+    l0, rho, g = case.particles.spacing, case.physics.density, case.physics.gravity_magnitude
+    head = rho * g * 0.5  # the column is 0.5 m high
+    columns = list(sim.readings[0])
+    assert list(two["columns"]) == columns
+    one = np.array([[r[c] for c in columns] for r in sim.readings])
+    other = two["readings"]
+    assert one.shape == other.shape == (101, len(columns))
+    walls = int(sim.instruments.force_masks[0].sum())  # the force's wall particles
+    tolerance = {"time": 0.0, "step": 0.0, "n_fluid": 0.0, "volume": 0.0,
+                 "front_x_clean": 1e-9 * l0, "H1": 1e-9 * l0, "H2": 1e-9 * l0,
+                 "F1": 1e-6 * head * l0 * walls}
+    for k, name in enumerate(columns):
+        a, b = one[:, k], other[:, k]
+        assert np.array_equal(np.isnan(a), np.isnan(b)), name
+        a, b = a[~np.isnan(a)], b[~np.isnan(b)]
+        if name.endswith("_energy"):
+            assert np.all(np.abs(a - b) <= 1e-9 * np.abs(a)), name
+        else:
+            assert np.abs(a - b).max() <= tolerance.get(name, 1e-6 * head), name
+    # the probes and gauges saw water (the test reads something)
+    last = sim.readings[-1]
+    assert last["P1_fluid"] > 0.1 * head and last["P2_fluid"] > 0.0 and last["H2"] > 0.0
+    rows, other_rows = np.array(sim.rows), two["rows"]
+    from mpsflow.diagnostics import COLUMNS
+
+    for k, name in enumerate(COLUMNS):
+        a, b = rows[:, k], other_rows[:, k]
+        if name in ("ppe_iterations", "ppe_residual"):
+            continue  # the 2-rank solver is another one
+        if name in ("p_min", "p_max"):
+            assert np.abs(a - b).max() <= 1e-6 * head, name
+        elif name == "front_x":
+            assert np.abs(a - b).max() <= 1e-9 * l0, name
+        elif name == "courant":
+            assert np.abs(a - b).max() <= 1e-9, name
+        elif name.startswith("neg_frac"):  # a particle at |p| < 1e-6 rho g H may flip
+            assert np.abs(a - b).max() <= 1.0 / 200 + 1e-15, name
+        else:
+            assert np.array_equal(a, b), name
+
+
+def test_a_callback_that_reads_the_particles_gets_them_every_step(tmp_path):
+    """A callback without ``reads_particles = False`` gets rank 0's whole set current after
+    every step: rank 0 takes the ranks' particles each step, and the fluid's largest x the
+    callback reads is the front of the diagnostics row of that step."""
+    out = tmp_path / "two.npz"
+    done = subprocess.run([MPIEXEC, "-n", "2", sys.executable, str(HERE / "run_case.py"),
+                           "dam-break", "20", str(out)],
+                          env={**ENV, "MPSFLOW_TEST_CALLBACK": "1"}, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    two = np.load(out)
+    assert int(two["gathers"]) == 20
+    from mpsflow.diagnostics import COLUMNS
+
+    assert np.array_equal(two["seen"], two["rows"][1:, COLUMNS.index("front_x")])
+
+
+def test_a_failed_step_on_two_ranks_checkpoints_the_state_before_it(tmp_path):
+    """A step that fails (here the Courant limit, at step 27) leaves in the checkpoint the
+    state before that step, as one process does: the ranks keep their particles as each step
+    starts and rank 0 takes them back. Exit status 3, the same message."""
+    runs = {}
+    for ranks in (1, 2):
+        out = tmp_path / f"r{ranks}"
+        args = ["run", "dam-break", "--out", str(out), "--quiet", "--set",
+                "time.courant_limit=0.02", "--set", "output.figures=false",
+                "--set", "solver.rtol=1e-12"]
+        done = (mpsflow(2, *args) if ranks == 2 else
+                subprocess.run([sys.executable, "-m", "mpsflow.cli", *args], env=ENV,
+                               capture_output=True, text=True, timeout=300))
+        assert done.returncode == 3, done.stderr[-2000:]
+        assert "step 27" in done.stderr and "(step 26)" in done.stderr
+        with h5py.File(out / "checkpoint.h5") as f:
+            runs[ranks] = (int(f.attrs["step"]), f["particles/position"][()])
+    l0 = load_case("dam-break").particles.spacing
+    assert runs[1][0] == runs[2][0] == 26
+    assert np.abs(runs[1][1] - runs[2][1]).max() < 1e-9 * l0
 
 
 def test_cli_two_ranks_dam_break_outputs_and_bit_identical_resume(tmp_path):

@@ -191,7 +191,7 @@ def test_short_forced_run_gauge_rides_with_the_tank_and_follows_linear_start_up(
                 -1.0, 1.0, sim.particles.position[fluid].shape)
         sim.run()
         if seed == 0:
-            foot = _follow(sim, "tank", np.array([S.gauge_x(0.02), 0.0]))
+            foot = _follow(sim.stepper.moving, sim.time, "tank", np.array([S.gauge_x(0.02), 0.0]))
             sigma = 2 * math.pi / 1.3
             assert foot[0] == pytest.approx(S.gauge_x(0.02)
                                             + 0.032 * (math.cos(sigma * end) - 1))

@@ -58,6 +58,31 @@ def fluid_summary(pos, vel, kind, pressure_raw, surface):
     return count, front, pmin, pmax, neg, neg_inner, inner, np.sqrt(umax2), walls, neg_walls
 
 
+@nb.njit(cache=True)
+def speed_and_outside(pos, vel, kind, lo, hi):
+    """(index of the fastest fluid particle or -1, its speed, fluid particles outside the
+    box lo..hi)."""
+    n, d = pos.shape
+    fastest = -1
+    best = -1.0
+    outside = 0
+    for i in range(n):
+        if kind[i] != FLUID:
+            continue
+        u2 = 0.0
+        out = False
+        for k in range(d):
+            u2 += vel[i, k] * vel[i, k]
+            if pos[i, k] < lo[k] or pos[i, k] > hi[k]:
+                out = True
+        if u2 > best:
+            best = u2
+            fastest = i
+        if out:
+            outside += 1
+    return fastest, np.sqrt(max(best, 0.0)), outside
+
+
 def diagnostics_row(particles, stats, dt: float, spacing: float,
                     summary: tuple | None = None) -> tuple:
     """One row of diagnostics.csv, in :data:`COLUMNS` order; ``summary`` is

@@ -73,13 +73,11 @@ def fluid_totals(pos, vel, kind, counts, min_neighbours):
     return count, front if np.isfinite(front) else np.nan, u2, height
 
 
-@nb.njit(cache=True)
 def probe_values(pos, kind, pressure, point, radius, wall_radius):
     """(kernel-weighted fluid pressure, mean wall pressure) around ``point``; NaN when empty:
     the rule of :func:`face_probe_values` at one point."""
-    points = np.empty((1, point.shape[0]))
-    points[0, :] = point
-    return face_probe_values(pos, kind, pressure, points, radius, wall_radius)
+    return face_probe_values(pos, kind, pressure, np.asarray(point, dtype=float).reshape(1, -1),
+                             radius, wall_radius)
 
 
 # Quadrature of a sensor face: points no farther apart than this fraction of l0 (the point
@@ -118,12 +116,12 @@ def face_points(centre, normal, face: float, l0: float) -> np.ndarray:
 
 
 @nb.njit(cache=True)
-def face_probe_values(pos, kind, pressure, points, radius, wall_radius):
-    """(fluid, wall) readings of a sensor face: the point rule of :func:`probe_values` at each
-    quadrature point, averaged over the points. A point with no fluid within ``radius`` is
-    dry and reads 0 (gauge pressure of the air); the fluid value is NaN only when every
-    point is dry. The wall value averages the points that have wall particles within
-    ``wall_radius``. One pass over the particles picks those within reach of the face."""
+def face_probe_sums(pos, kind, pressure, points, radius, wall_radius):
+    """The sums behind a sensor face's reading, per quadrature point: (sum w, sum w P over
+    fluid particles within ``radius``, sum P and count of wall particles within
+    ``wall_radius``). Sums over disjoint sets of particles add up, so MPI ranks each sum
+    their own particles and :func:`face_probe_reading` reads the totals. One pass over the
+    particles picks those within reach of the face."""
     n, d = pos.shape
     k = points.shape[0]
     centre = np.zeros(d)
@@ -140,7 +138,7 @@ def face_probe_values(pos, kind, pressure, points, radius, wall_radius):
     sw = np.zeros(k)
     swp = np.zeros(k)
     wall_sum = np.zeros(k)
-    wall_n = np.zeros(k, dtype=np.int64)
+    wall_n = np.zeros(k)
     for i in range(n):
         if kind[i] != FLUID and kind[i] != WALL:
             continue
@@ -164,7 +162,17 @@ def face_probe_values(pos, kind, pressure, points, radius, wall_radius):
                 swp[q] += w * pressure[i]
             elif r < wall_radius:
                 wall_sum[q] += pressure[i]
-                wall_n[q] += 1
+                wall_n[q] += 1.0
+    return sw, swp, wall_sum, wall_n
+
+
+@nb.njit(cache=True)
+def face_probe_reading(sw, swp, wall_sum, wall_n):
+    """(fluid, wall) readings from :func:`face_probe_sums`: the point rule at each quadrature
+    point, averaged over the points. A point with no fluid within the radius is dry and reads
+    0 (gauge pressure of the air); the fluid value is NaN only when every point is dry. The
+    wall value averages the points that have wall particles within reach."""
+    k = sw.shape[0]
     fluid_total = 0.0
     wet = 0
     wall_total = 0.0
@@ -179,6 +187,14 @@ def face_probe_values(pos, kind, pressure, points, radius, wall_radius):
     fluid_value = fluid_total / k if wet > 0 else np.nan
     wall_value = wall_total / walled if walled > 0 else np.nan
     return fluid_value, wall_value
+
+
+def face_probe_values(pos, kind, pressure, points, radius, wall_radius):
+    """(fluid, wall) readings of a sensor face: the point rule of :func:`probe_values` at each
+    quadrature point, averaged over the points (:func:`face_probe_sums`,
+    :func:`face_probe_reading`)."""
+    return face_probe_reading(*face_probe_sums(pos, kind, pressure, points, radius,
+                                               wall_radius))
 
 
 def gauge_half_width(l0: float, at_point: bool) -> float:
@@ -234,6 +250,9 @@ class Instruments:
             hi = np.array(f.upper[: self.dim])
             inside = np.all((particles.position >= lo) & (particles.position <= hi), axis=1)
             self.force_masks.append(inside & (particles.kind == WALL))
+        # Quadrature points per probe (a face's count does not change as its body turns).
+        self._probe_sizes = {p.name: self._probe_points(p, [], 0.0).shape[0]
+                             for p in self.cfg.pressure_probes}
         from .output import StepCSV
 
         self._csv = (None if directory is None
@@ -259,14 +278,22 @@ class Instruments:
             self._csv.close(sim)
 
     def record(self, sim) -> dict[str, float]:
+        """This step's row (written to instruments.csv when there is a directory). Over MPI
+        ranks the stepper has reduced the ranks' partial sums (:meth:`partials`) after the
+        step; a GPU step without probes, gauges or forces reduces the totals on the device;
+        otherwise they are summed here over the host's particles."""
         p = sim.particles
         st = sim.stepper
-        rho = self.case.physics.density
-        mass = rho * self.l0 ** self.dim
-        device = (hasattr(st, "fluid_totals") and not st.host_every_step
-                  and st._counting)
-        if device:  # the GPU step's totals, reduced on the device
+        reduced = getattr(st, "instrument_sums", None)
+        if reduced is not None and reduced[0] == sim.step_index:
+            sums, maxima = reduced[1], reduced[2]
+        elif (hasattr(st, "fluid_totals") and not st.host_every_step
+                and st._counting):  # the GPU step's totals, reduced on the device
             n_fluid, front, u2, height, g_dot_r = st.fluid_totals()
+            # (device runs with probes, gauges or forces copy to the host every step)
+            sums = np.array([n_fluid, u2, height] + ([g_dot_r] if self.gravity_tilted else []))
+            maxima = np.array([front if np.isfinite(front) else -np.inf])
+            return self._finish(sim, sums, maxima, dotted=True)
         else:
             counted = getattr(st, "fluid_counts", None)  # counted by the MPI ranks or GPU
             if counted is not None and st.fluid_counts_step == sim.step_index:
@@ -276,65 +303,111 @@ class Instruments:
                 fluid_neighbour_count(p.position, p.kind, nl.indptr, nl.indices,
                                       COUNT_RADIUS * self.l0, self.counts,
                                       self.cfg.min_neighbours)
-            n_fluid, front, u2, height = fluid_totals(p.position, p.velocity, p.kind,
-                                                      self.counts, self.cfg.min_neighbours)
+            sums, maxima = self.partials(p.position, p.velocity, p.kind, p.pressure,
+                                         p.pressure_raw, self.counts, st.moving, sim.time,
+                                         self.force_masks)
+        return self._finish(sim, sums, maxima)
+
+    def partials(self, pos, vel, kind, pressure, pressure_raw, counts, moving, time,
+                 force_masks) -> tuple[np.ndarray, np.ndarray]:
+        """The sums and the maxima a row is made of, over the particles given (a rank's own
+        particles, or all): the sums add and the maxima take the largest across disjoint
+        sets. Sums: fluid count, sum |u|^2, sum of heights, sum of the fluid's positions
+        (where gravity is tilted), then per probe its per-point :func:`face_probe_sums`, then
+        per wall force its sum of pressures (``force_masks``: each force's wall particles
+        among those given). Maxima: the clean front (-inf for none), then each gauge's
+        highest counted particle."""
+        n_fluid, front, u2, height = fluid_totals(pos, vel, kind, counts,
+                                                  self.cfg.min_neighbours)
+        sums = [np.array([n_fluid, u2, height], dtype=float)]
+        if self.gravity_tilted:
+            sums.append(pos[kind == FLUID].sum(axis=0))
+        maxima = [front if np.isfinite(front) else -np.inf]
+        for probe in self.cfg.pressure_probes:
+            points = self._probe_points(probe, moving, time)
+            field = pressure_raw if probe.field == "raw" else pressure
+            sums.extend(face_probe_sums(pos, kind, field, points, probe.radius * self.l0,
+                                        self.l0))
+        for gauge in self.cfg.height_gauges:
+            x, y, use_y = self._gauge_foot(gauge, moving, time)
+            maxima.append(column_height(pos, kind, counts, x, gauge_half_width(self.l0, use_y),
+                                        self.cfg.min_neighbours, y, use_y))
+        for mask in force_masks:
+            sums.append(np.array([pressure[mask].sum()]))
+        return np.concatenate(sums), np.array(maxima, dtype=float)
+
+    def _probe_points(self, probe, moving, time) -> np.ndarray:
+        """The probe's point, or its face's quadrature points, where its body has taken it."""
+        point = _follow(moving, time, probe.body, np.array(probe.position[: self.dim], float))
+        if probe.face is None:
+            return point.reshape(1, -1)
+        # The face's normal turns with its body: carry the point one unit along it.
+        tip = _follow(moving, time, probe.body, np.asarray(probe.position[: self.dim], float)
+                      + np.asarray(probe.normal, float) / math.hypot(*probe.normal))
+        return face_points(point, tip - point, probe.face, self.l0)
+
+    def _gauge_foot(self, gauge, moving, time) -> tuple[float, float, bool]:
+        use_y = self.dim == 3 and gauge.y is not None
+        x, y = gauge.x, float(gauge.y) if use_y else 0.0
+        if gauge.body is not None:  # the gauge's foot, carried by the body
+            foot = np.zeros(self.dim)
+            foot[0] = x
+            if self.dim == 3:
+                foot[1] = y
+            foot = _follow(moving, time, gauge.body, foot)
+            x, y = float(foot[0]), float(foot[1]) if self.dim == 3 else 0.0
+        return x, y, use_y
+
+    def _finish(self, sim, sums: np.ndarray, maxima: np.ndarray,
+                dotted: bool = False) -> dict[str, float]:
+        """The row from :meth:`partials`' totals (``dotted``: the tilted-gravity entry is
+        already sum g.r, as the GPU step reduces it)."""
+        rho = self.case.physics.density
+        mass = rho * self.l0 ** self.dim
+        n_fluid, u2, height = int(sums[0]), float(sums[1]), float(sums[2])
+        at = 3
         potential = mass * self.gravity_magnitude * height
         if self.gravity_tilted:  # -m g . r summed over the fluid
-            if device:
-                potential = -mass * g_dot_r
+            if dotted:
+                potential = -mass * float(sums[at])
+                at += 1
             else:
-                fluid = p.position[p.kind == 0]
-                potential = -mass * float(fluid.sum(axis=0) @ self.gravity)
-        row = {"time": sim.time, "step": sim.step_index, "front_x_clean": float(front),
-               "n_fluid": int(n_fluid), "volume": float(n_fluid * self.l0 ** self.dim),
+                potential = -mass * float(sums[at:at + self.dim] @ self.gravity)
+                at += self.dim
+        front = float(maxima[0]) if np.isfinite(maxima[0]) else np.nan
+        row = {"time": sim.time, "step": sim.step_index, "front_x_clean": front,
+               "n_fluid": n_fluid, "volume": float(n_fluid * self.l0 ** self.dim),
                "kinetic_energy": float(0.5 * mass * u2),
                "potential_energy": float(potential)}
         for probe in self.cfg.pressure_probes:
-            point = _follow(sim, probe.body, np.array(probe.position[: self.dim], dtype=float))
-            pressure = p.pressure_raw if probe.field == "raw" else p.pressure
-            if probe.face is None:
-                fv, wv = probe_values(p.position, p.kind, pressure, point,
-                                      probe.radius * self.l0, self.l0)
-            else:
-                # The face's normal turns with its body: carry the point one unit along it.
-                tip = _follow(sim, probe.body, np.asarray(probe.position[: self.dim], float)
-                              + np.asarray(probe.normal, float) / math.hypot(*probe.normal))
-                points = face_points(point, tip - point, probe.face, self.l0)
-                fv, wv = face_probe_values(p.position, p.kind, pressure, points,
-                                           probe.radius * self.l0, self.l0)
+            k = self._probe_sizes[probe.name]
+            parts = [sums[at + m * k: at + (m + 1) * k] for m in range(4)]
+            at += 4 * k
+            fv, wv = face_probe_reading(*(np.ascontiguousarray(a) for a in parts))
             row[f"{probe.name}_fluid"] = fv
             row[f"{probe.name}_wall"] = wv
-        for gauge in self.cfg.height_gauges:
-            use_y = self.dim == 3 and gauge.y is not None
-            x, y = gauge.x, float(gauge.y) if use_y else 0.0
-            if gauge.body is not None:  # the gauge's foot, carried by the body
-                foot = np.zeros(self.dim)
-                foot[0] = x
-                if self.dim == 3:
-                    foot[1] = y
-                foot = _follow(sim, gauge.body, foot)
-                x, y = float(foot[0]), float(foot[1]) if self.dim == 3 else 0.0
-            top = column_height(p.position, p.kind, self.counts, x,
-                                gauge_half_width(self.l0, use_y), self.cfg.min_neighbours, y,
-                                use_y)
+        for g, gauge in enumerate(self.cfg.height_gauges):
+            top = maxima[1 + g]
             row[gauge.name] = top + 0.5 * self.l0 if np.isfinite(top) else 0.0
-        for spec, mask in zip(self.cfg.wall_forces, self.force_masks):
-            row[spec.name] = float(self.l0 ** (self.dim - 1) * p.pressure[mask].sum())
+        for spec in self.cfg.wall_forces:
+            row[spec.name] = float(self.l0 ** (self.dim - 1) * sums[at])
+            at += 1
         self.last = row
         if self._csv is not None:
             self._csv.row([row[c] for c in self.columns])
         return row
 
 
-def _follow(sim, body: str | None, point: np.ndarray) -> np.ndarray:
-    """Where ``point`` (given at t = 0) is now if it moves rigidly with ``body``."""
+def _follow(moving, time: float, body: str | None, point: np.ndarray) -> np.ndarray:
+    """Where ``point`` (given at t = 0) is at ``time`` if it moves rigidly with ``body``, one
+    of the moving bodies ``moving``."""
     if body is None:
         return point
-    for moving in sim.stepper.moving:
-        if moving.name == body:
+    for body_moving in moving:
+        if body_moving.name == body:
             pos = np.empty((1, point.shape[0]))
             vel = np.empty_like(pos)
-            moving.motion.apply(point.reshape(1, -1), sim.time, pos, vel)
+            body_moving.motion.apply(point.reshape(1, -1), time, pos, vel)
             return pos[0]
     return point  # a body that does not move
 

@@ -165,6 +165,8 @@ class PVTUWriter(VTUWriter):
     ``frames/frame_<step>.pvtu`` once every piece is on disk, then lists it in
     ``frames.pvd``. ParaView opens the series as one dataset; the ranks write in parallel."""
 
+    reads_host = False  # the ranks write their own pieces: rank 0's whole set may be stale
+
     def __init__(self, directory: Path, stepper):
         super().__init__(directory)
         self.stepper = stepper

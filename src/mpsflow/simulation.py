@@ -15,12 +15,11 @@ import time as _time
 from pathlib import Path
 from typing import Callable
 
-import numba as nb
 import numpy as np
 from threadpoolctl import threadpool_limits
 
 from .config import CaseConfig
-from .diagnostics import diagnostics_row
+from .diagnostics import diagnostics_row, speed_and_outside
 from .errors import CaseError, RunInterrupted, SimulationError
 from .geometry import ParticleArrays, build_geometry
 from .instruments import Instruments
@@ -357,7 +356,10 @@ class Simulation:
             self.stepper.sync_host()
 
     def _write_frame(self) -> None:
-        self._sync_host()
+        # (the VTU pieces of MPI ranks are written by the ranks from their own particles)
+        if self._figures is not None or any(getattr(w, "reads_host", True)
+                                            for w in self.writers):
+            self._sync_host()
         for w in self.writers:
             w.frame(self)
         figures = self._figures
@@ -468,9 +470,11 @@ class Simulation:
                 # a callback reads the particles unless it says it does not
                 callbacks_read = any(getattr(cb, "reads_particles", True)
                                      for cb in self.callbacks)
+                # (over MPI ranks the stepper reduces the instruments' sums itself)
+                instruments_read = (self.instruments.reads_particles
+                                    and not getattr(self.stepper, "reduces_instruments", False))
                 self.stepper.host_every_step = bool(
-                    callbacks_read or self.instruments.reads_particles
-                    or not self.stepper._counting)
+                    callbacks_read or instruments_read or not self.stepper._counting)
                 self.stepper._statistics()
             if resume_step is None:
                 if out is not None:
@@ -559,11 +563,11 @@ class Simulation:
             fastest = 0 if p.count(FLUID) else -1
             if speed * case.time.dt / case.particles.spacing > case.time.courant_limit:
                 self._sync_host()
-                fastest, speed, outside = _speed_and_outside(
+                fastest, speed, outside = speed_and_outside(
                     p.position, p.velocity, p.kind, np.asarray(lo, float),
                     np.asarray(hi, float))
         else:
-            fastest, speed, outside = _speed_and_outside(
+            fastest, speed, outside = speed_and_outside(
                 p.position, p.velocity, p.kind, np.asarray(lo, float), np.asarray(hi, float))
         if fastest >= 0:
             courant = speed * case.time.dt / case.particles.spacing
@@ -637,34 +641,10 @@ class Simulation:
             **({} if self.comm is None else {
                 "mpi_decompositions": self.stepper.decompositions,
                 "mpi_neighbour_builds_rank0": self.stepper.local_builds,
-                "mpi_ghosts_rank0": self.stepper.last_ghosts}),
+                "mpi_ghosts_rank0": self.stepper.last_ghosts,
+                "mpi_host_gathers": self.stepper.host_gathers}),
             "timings_s": {k: round(v, 4) for k, v in self.stepper.timings.items()},
         }
-
-
-@nb.njit(cache=True)
-def _speed_and_outside(pos, vel, kind, lo, hi):
-    """(index of the fastest fluid particle or -1, its speed, fluid particles outside the
-    box lo..hi)."""
-    n, d = pos.shape
-    fastest = -1
-    best = -1.0
-    outside = 0
-    for i in range(n):
-        if kind[i] != FLUID:
-            continue
-        u2 = 0.0
-        out = False
-        for k in range(d):
-            u2 += vel[i, k] * vel[i, k]
-            if pos[i, k] < lo[k] or pos[i, k] > hi[k]:
-                out = True
-        if u2 > best:
-            best = u2
-            fastest = i
-        if out:
-            outside += 1
-    return fastest, np.sqrt(max(best, 0.0)), outside
 
 
 def atomic_write_text(path: Path, text: str) -> None:

@@ -748,7 +748,7 @@ def statistics_partials(pos, vel, kind, pressure_raw, surface, counts, min_neigh
                         upper, gravity, partials):
     """Per-thread statistics of the state after a step, one row each (STAT_*): those of
     diagnostics.fluid_summary, the fluid outside the domain box [lower, upper]
-    (simulation._speed_and_outside), and those of instruments.fluid_totals (clean front, sum of
+    (diagnostics.speed_and_outside), and those of instruments.fluid_totals (clean front, sum of
     |u|^2, of heights, of g.r), the surface flags and the inner PPE rows."""
     n, d = pos.shape
     t = cuda.grid(1)

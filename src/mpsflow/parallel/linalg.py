@@ -19,6 +19,7 @@ BoomerAMG. PETSc is not on PyPI as a wheel; it comes from the system (see the RE
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 import scipy.sparse as sp
 
@@ -27,11 +28,66 @@ from ..errors import CaseError, PressureSolveError
 MPI_SOLVERS = ("cg-block-amg", "petsc-gamg", "petsc-hypre")
 
 
+@nb.njit(cache=True)
+def _split_owned_rows(indptr, indices, data, n_rows, global_column):
+    """The owned rows (the first ``n_rows``) of a local PPE, each sorted by its local column:
+    all of them (local columns), their diagonal block (the owned columns, which are the local
+    rows below ``n_rows``) and their off-diagonal part (the ghosts' columns, numbered
+    globally by ``global_column`` and sorted by it). One pass with an insertion sort per row
+    (about 13 entries in 2D)."""
+    nnz = indptr[n_rows]
+    o_ptr = np.zeros(n_rows + 1, dtype=np.int32)
+    o_idx = np.empty(nnz, dtype=np.int32)
+    o_val = np.empty(nnz)
+    d_ptr = np.zeros(n_rows + 1, dtype=np.int32)
+    d_idx = np.empty(nnz, dtype=np.int32)
+    d_val = np.empty(nnz)
+    g_ptr = np.zeros(n_rows + 1, dtype=np.int64)
+    g_idx = np.empty(nnz, dtype=np.int64)
+    g_val = np.empty(nnz)
+    nd = 0
+    ng = 0
+    for i in range(n_rows):
+        a, b = np.int64(indptr[i]), np.int64(indptr[i + 1])  # (signed: Numba's unsigned
+        for m in range(a, b):  # arithmetic turns mixed expressions into floats)
+            c, v = np.int64(indices[m]), data[m]
+            k = m
+            while k > a and o_idx[k - 1] > c:
+                o_idx[k] = o_idx[k - 1]
+                o_val[k] = o_val[k - 1]
+                k -= 1
+            o_idx[k] = c
+            o_val[k] = v
+        start = ng
+        for m in range(a, b):
+            c = np.int64(o_idx[m])
+            if c < n_rows:
+                d_idx[nd] = c
+                d_val[nd] = o_val[m]
+                nd += 1
+            else:  # by global column (the local order of ghosts need not follow it)
+                g = global_column[c]
+                k = ng
+                while k > start and g_idx[k - 1] > g:
+                    g_idx[k] = g_idx[k - 1]
+                    g_val[k] = g_val[k - 1]
+                    k -= 1
+                g_idx[k] = g
+                g_val[k] = o_val[m]
+                ng += 1
+        o_ptr[i + 1] = b
+        d_ptr[i + 1] = nd
+        g_ptr[i + 1] = ng
+    return (o_ptr, o_idx, o_val, d_ptr, d_idx[:nd], d_val[:nd], g_ptr, g_idx[:ng],
+            g_val[:ng])
+
+
 class DistributedSystem:
     """The owned rows of a locally assembled PPE, with the global numbering of its unknowns.
 
     ``system`` is the :class:`~mpsflow.pressure.assembly.PPESystem` of the local particles
-    (owned first, then ghosts); its rows are in particle order, so the owned rows come first.
+    (owned first, then ghosts); its rows are in particle order, so the owned rows come first,
+    and an owned particle's row is also its column in the owned block.
     """
 
     def __init__(self, comm, halo, system):
@@ -50,15 +106,19 @@ class DistributedSystem:
         global_row[self.row_particle] = self.offset + np.arange(self.n_rows)
         halo.refresh(global_row)
         self.global_row = global_row
-        csr = system.csr.to_scipy()
-        owned = csr[:self.n_rows]  # columns: local rows
-        self.owned = sp.csr_matrix(owned)
-        self.owned.sort_indices()
-        is_owned_column = particle < halo.n_own
-        self.block = sp.csr_matrix(self.owned[:, np.flatnonzero(is_owned_column)])
+        csr = system.csr
+        n, n_all = self.n_rows, particle.shape[0]
+        (o_ptr, o_idx, o_val, d_ptr, d_idx, d_val, g_ptr, g_idx,
+         g_val) = _split_owned_rows(csr.indptr, csr.indices, csr.data, n,
+                                    global_row[particle])
+        self.owned = sp.csr_matrix((o_val, o_idx, o_ptr), shape=(n, n_all), copy=False)
+        # The block of the owned rows and columns, and the ghosts' columns by global number
+        # (the two parts of PETSc's MPIAIJ).
+        self.block = sp.csr_matrix((d_val, d_idx, d_ptr), shape=(n, n), copy=False)
+        self.off_block = (g_ptr, g_idx, g_val)
         from ..pressure.multigrid import CSR
 
-        self.block_csr = CSR.from_scipy(self.block)
+        self.block_csr = CSR(d_ptr.view(np.uint32), d_idx.view(np.uint32), d_val)
         self.work = np.zeros(n_local)
 
     def matvec(self, x: np.ndarray) -> np.ndarray:
@@ -67,15 +127,6 @@ class DistributedSystem:
         work[self.row_particle] = x
         self.halo.refresh(work)
         return self.owned @ work[self.local_row_particle]
-
-    def global_columns(self) -> sp.csr_matrix:
-        """The owned rows with their columns in the global numbering (for PETSc)."""
-        cols = self.global_row[self.local_row_particle[self.owned.indices]]
-        # (copies: sorting in place would reorder the owned matrix's values under it)
-        m = sp.csr_matrix((self.owned.data.copy(), cols, self.owned.indptr.copy()),
-                          shape=(self.n_rows, self.n_global))
-        m.sort_indices()
-        return m
 
 
 def _pcg(dsys: DistributedSystem, b: np.ndarray, x0: np.ndarray, rtol: float,
@@ -233,14 +284,22 @@ class DistributedSolver:
         return self._petsc(dsys, b, x0, rebuild)
 
     def _petsc_matrix(self, dsys):
+        """The owned rows as PETSc's MPIAIJ, built on the diagonal block and the ghosts'
+        columns as they are (MatCreateMPIAIJWithSplitArrays: no copy and no search of each
+        entry's place, which building from one global CSR took: 0.14 s of a 1.2 s step at a
+        million particles on 2 ranks). PETSc keeps the arrays, and renumbers the ghosts'
+        columns in place, so they are this matrix's own copies."""
         PETSc = _petsc()
-        m = dsys.global_columns()
         n, big = dsys.n_rows, dsys.n_global
-        a = PETSc.Mat().createAIJ(size=((n, big), (n, big)),
-                                  csr=(m.indptr.astype(PETSc.IntType),
-                                       m.indices.astype(PETSc.IntType), m.data),
-                                  comm=PETSc.Comm(dsys.comm))
+        block = dsys.block
+        g_ptr, g_idx, g_val = dsys.off_block
+        index = PETSc.IntType
+        arrays = ((block.indptr.astype(index), block.indices.astype(index), block.data.copy()),
+                  (g_ptr.astype(index), g_idx.astype(index), g_val.copy()))
+        a = PETSc.Mat().createAIJWithArrays(((n, big), (n, big)), arrays,
+                                            comm=PETSc.Comm(dsys.comm))
         a.assemble()
+        self._petsc_arrays = arrays  # alive as long as the matrix
         return a
 
     def _new_ksp(self, a):

@@ -17,9 +17,15 @@ owners, are sorted by id and receive fresh ghosts within ``largest radius + HALO
 In between, each rank keeps its particles and only refreshes its ghosts, so the local Verlet
 lists (the one-process rule) and the block preconditioners are reused across steps.
 
-Rank 0 keeps the whole particle set (gathered after every step), so the outputs, diagnostics,
-probes and checkpoints of :class:`~mpsflow.simulation.Simulation` are those of a one-process
-run; a checkpoint resumes on any rank count.
+After every step the ranks reduce what a step's records need: the diagnostics (counts, front,
+extreme pressures, the largest speed, the fluid outside the domain) and the instruments'
+sums and maxima (:meth:`mpsflow.instruments.Instruments.partials`: probes, gauges, wall
+forces, energies) over their own particles. Rank 0 holds the whole particle set, but takes
+the ranks' particles only when something reads it: an HDF5 frame, a checkpoint, the end, a
+failed step (each rank keeps its particles from before the step), or every step where a
+callback reads the particles (``host_every_step``). The outputs, diagnostics, probes and
+checkpoints of :class:`~mpsflow.simulation.Simulation` are therefore those of a one-process
+run up to the order of summation; a checkpoint resumes on any rank count.
 """
 
 from __future__ import annotations
@@ -34,8 +40,9 @@ import traceback
 import numpy as np
 
 from .. import operators as ops
+from ..diagnostics import fluid_summary, speed_and_outside
 from ..errors import SimulationError
-from ..instruments import COUNT_RADIUS, fluid_neighbour_count
+from ..instruments import COUNT_RADIUS, Instruments, fluid_neighbour_count
 from ..neighbors import VerletNeighbors, build_neighbor_list
 from ..particles import FIELDS as PARTICLE_ARRAYS
 from ..particles import FLUID, WALL
@@ -54,7 +61,7 @@ from .halo import Halo, balanced_cuts, migrate
 HALO_MARGIN = 2.0
 REDECOMPOSE = 0.25
 
-# The fields rank 0 gathers after every step (the others do not change).
+# The fields rank 0 gathers when it needs the whole state (the others do not change).
 GATHERED = ("position", "velocity", "pressure", "pressure_raw", "number_density", "surface")
 
 
@@ -110,6 +117,20 @@ class DistributedStepper:
         # (the instruments read them), and that step.
         self.fluid_counts = np.zeros(n, dtype=np.int32)
         self.fluid_counts_step = -1
+        # Rank 0's whole set is taken from the ranks only when something reads it: every step
+        # where a callback reads the particles (Simulation sets host_every_step), else on
+        # sync_host. The ranks reduce the diagnostics and the instruments after every step.
+        self.host_every_step = True
+        self.reduces_instruments = True
+        self._host_current = True  # rank 0's whole set is the current state
+        self.host_gathers = 0  # times rank 0 took the ranks' particles
+        self._watched = None  # (domain lower, upper, least fluid neighbours of the front)
+        self._counting = COUNT_RADIUS * self.derived.spacing <= self.derived.largest_radius
+        self._readings = Instruments(case, particles, None)  # each rank's partial sums
+        self.statistics: tuple | None = None  # (fluid_summary, speed, outside) of the last step
+        self.instrument_sums = None  # (step, sums, maxima) reduced over the ranks
+        self._backup = None  # each rank's own particles before the step in progress
+        self._backup_step = (0, 0.0)
         # Per step, for the benchmark: ghosts held and bytes sent in halo refreshes.
         self.last_ghosts = 0
         self.last_halo_bytes = 0
@@ -130,7 +151,7 @@ class DistributedStepper:
 
     def step(self) -> StepStats:
         """Rank 0: take one step on every rank."""
-        self.comm.bcast("step", root=0)
+        self.comm.bcast(("step", self.host_every_step, self._watched), root=0)
         try:
             return self._step()
         except SimulationError:
@@ -154,7 +175,8 @@ class DistributedStepper:
         try:
             while True:
                 order = self.comm.bcast(None, root=0)
-                if order == "step":
+                if isinstance(order, tuple) and order[0] == "step":
+                    self.host_every_step, self._watched = order[1], order[2]
                     try:
                         self._step()
                     except SimulationError:
@@ -165,6 +187,10 @@ class DistributedStepper:
                         self.comm.Abort(1)
                 elif isinstance(order, tuple) and order[0] == "frame":
                     self._write_piece(Path(order[1]))
+                elif order == "sync":
+                    self._gather()
+                elif order == "restore":
+                    self._gather(self._backup)
                 else:
                     break
         finally:
@@ -303,7 +329,14 @@ class DistributedStepper:
             f"{shown}")
 
     def _reached(self, halo, pos, kind, surface, nl, re) -> np.ndarray:
-        """Particles with a path to a Dirichlet particle, the path free to cross cuts."""
+        """Particles with a path to a Dirichlet particle, the path free to cross cuts.
+
+        Each rank floods its own and its ghost particles from the surface and from what the
+        owners have reached so far. A rank's flood can only miss connections (its ghosts'
+        lists are cut at the halo's edge), so the owners' flags only ever add to it; once no
+        owner has reached a ghost that the rank's own flood did not, another round would
+        change nothing anywhere, and the common case (one connected body of water) takes
+        one flood."""
         from mpi4py import MPI
 
         n_own = halo.n_own
@@ -311,10 +344,11 @@ class DistributedStepper:
         while True:
             seeds = ((surface == 1) | known).astype(np.int8)
             reached = _connected_to_surface(pos, kind, seeds, nl.indptr, nl.indices, re)
-            changed = int(np.count_nonzero(reached[:n_own] != known[:n_own]))
+            flooded_ghosts = reached[n_own:].copy()
             known = reached.astype(np.bool_)
             halo.refresh(known)
-            if not self.comm.allreduce(changed, op=MPI.SUM):
+            added = int(np.count_nonzero(known[n_own:] & ~flooded_ghosts))
+            if not self.comm.allreduce(added, op=MPI.SUM):
                 return known
 
     # ------------------------------------------------------------- the step
@@ -327,6 +361,7 @@ class DistributedStepper:
         stats = StepStats(step=self.step_index + 1)
         tm = self.timings
         t0 = clock()
+        self._keep_backup()
         halo, local = self._decomposition()
         refresh = halo.refresh
         n_own, n = halo.n_own, halo.n_local
@@ -507,9 +542,13 @@ class DistributedStepper:
         self.last_halo_bytes = halo.bytes_sent - self._bytes_at_start
         self.last_exchanges = halo.exchanges - self._exchanges_at_start
         self.last_messages = int(np.count_nonzero([i.size for i in halo.send_index]))
-        self._gather()
         self.step_index += 1
         self.time = self.step_index * dt
+        self._reduce_records(local, n_own)
+        if self.host_every_step:
+            self._gather()
+        else:
+            self._host_current = False
         tm["halo"] += clock() - t7
         inner = surface[row_particle] == 0
         totals = np.array([int(np.count_nonzero(inner)),
@@ -628,27 +667,141 @@ class DistributedStepper:
             self._mg_position, self._mg_surface = self._adopt_pending[:2]
         self._adopt_pending = None
 
-    def _gather(self) -> None:
-        """Rank 0's whole particle set (and n^k) takes every rank's owned particles."""
-        n_own = self._halo.n_own
-        names = GATHERED + (("n_previous",) if self.needs_start_density else ())
-        counting = COUNT_RADIUS * self.derived.spacing <= self.derived.largest_radius
-        names += ("fluid_count",) if counting else ()
-        parts = self.comm.gather({name: self._local[name][:n_own] for name in names + ("ids",)},
-                                 root=0)
+    def _gather(self, source: dict | None = None) -> None:
+        """Rank 0's whole particle set (and n^k, and the fluid-neighbour counts) takes every
+        rank's owned particles: ``source`` (a rank's :meth:`_keep_backup`), by default its
+        current ones. A rank with nothing to give (no step taken yet) sends nothing."""
+        if source is None and self._local is not None:
+            n_own = self._halo.n_own
+            names = GATHERED + (("n_previous",) if self.needs_start_density else ())
+            names += ("fluid_count",) if self._counting else ()
+            source = {name: self._local[name][:n_own] for name in names + ("ids",)}
+        parts = self.comm.gather(source, root=0)
         if self.rank != 0:
             return
         p = self.particles
         for part in parts:
+            if part is None:
+                continue
             ids = self._slot[part["ids"]]
             for name in GATHERED:
                 getattr(p, name)[ids] = part[name]
-            if self.needs_start_density:
+            if "n_previous" in part:
                 self.n_start[ids] = part["n_previous"]
-            if counting:
+            if "fluid_count" in part:
                 self.fluid_counts[ids] = part["fluid_count"]
-        if counting:
-            self.fluid_counts_step = self.step_index + 1
-        if self.needs_start_density:
+        self.host_gathers += 1
+        if any(part is not None and "fluid_count" in part for part in parts):
+            self.fluid_counts_step = self.step_index
+        if self.needs_start_density and any(part is not None and "n_previous" in part
+                                            for part in parts):
             self.n_previous = self.n_start  # only its presence matters (see Stepper.step)
+        self._host_current = True
 
+    # ------------------------------------------------------------- records without a gather
+    def watch(self, lower, upper, min_neighbours: int) -> None:
+        """Rank 0, before the loop: the run's domain box (fluid outside it is counted) and
+        the least fluid-neighbour count of the clean front; the ranks learn them with the
+        next step's order."""
+        self._watched = (np.asarray(lower, dtype=float), np.asarray(upper, dtype=float),
+                         int(min_neighbours))
+
+    def _statistics(self) -> None:
+        """Rank 0, before the loop: the records of the state it holds (the start, or the
+        checkpoint resumed from), from the whole set."""
+        p = self.particles
+        summary = fluid_summary(p.position, p.velocity, p.kind, p.pressure_raw, p.surface)
+        lower, upper, _ = self._watched
+        _, speed, outside = speed_and_outside(p.position, p.velocity, p.kind, lower, upper)
+        self.statistics = (summary, float(speed), int(outside))
+        self.instrument_sums = None  # the instruments read the whole set this once
+
+    def fluid_summary(self) -> tuple:
+        """diagnostics.fluid_summary of the state after the last step, reduced over ranks."""
+        return self.statistics[0]
+
+    def speed_and_outside(self) -> tuple[float, int]:
+        """(largest fluid speed, fluid particles outside the watched box), over all ranks."""
+        return self.statistics[1], self.statistics[2]
+
+    def _reduce_records(self, local: dict, n_own: int) -> None:
+        """After a step, on every rank: the diagnostics of its own particles and the
+        instruments' partial sums, reduced to rank 0 (sums and maxima; a minimum as the
+        maximum of its negative). Integer counts travel as doubles, exact below 2^53."""
+        from mpi4py import MPI
+
+        pos, vel = local["position"][:n_own], local["velocity"][:n_own]
+        kind, raw = local["kind"][:n_own], local["pressure_raw"][:n_own]
+        surface = local["surface"][:n_own]
+        (count, front, pmin, pmax, neg, neg_inner, inner, umax, walls,
+         neg_walls) = fluid_summary(pos, vel, kind, raw, surface)
+        outside = 0
+        if self._watched is not None:
+            lower, upper, _ = self._watched
+            _, _, outside = speed_and_outside(pos, vel, kind, lower, upper)
+        sums = [np.array([count, neg, neg_inner, inner, walls, neg_walls, outside], float)]
+        maxima = [np.array([front, -pmin, pmax, umax], float)]
+        readings = self._readings
+        instruments = self._counting  # (else rank 0 counts on its whole set, every step)
+        if instruments:
+            slots = self._slot[local["ids"][:n_own]]
+            partial_sums, partial_maxima = readings.partials(
+                pos, vel, kind, local["pressure"][:n_own], raw, local["fluid_count"][:n_own],
+                self.moving, self.time, [mask[slots] for mask in readings.force_masks])
+            sums.append(partial_sums)
+            maxima.append(partial_maxima)
+        sums, maxima = np.concatenate(sums), np.concatenate(maxima)
+        total_sums = np.empty_like(sums) if self.rank == 0 else None
+        total_maxima = np.empty_like(maxima) if self.rank == 0 else None
+        self.comm.Reduce(sums, total_sums, op=MPI.SUM, root=0)
+        self.comm.Reduce(maxima, total_maxima, op=MPI.MAX, root=0)
+        if self.rank != 0:
+            return
+        c = total_sums[:7].astype(np.int64)
+        front, pmin, pmax, umax = total_maxima[:4]
+        summary = (int(c[0]), float(front), float(-pmin), float(pmax), int(c[1]), int(c[2]),
+                   int(c[3]), float(umax), int(c[4]), int(c[5]))
+        self.statistics = (summary, float(umax), int(c[6]))
+        self.instrument_sums = ((self.step_index, total_sums[7:], total_maxima[4:])
+                                if instruments else None)
+
+    def sync_host(self) -> None:
+        """Rank 0: bring its whole particle set up to date from the ranks (frames,
+        checkpoints, the end of the run, an error message), unless it already is."""
+        if self.rank != 0 or self._host_current:
+            return
+        self.comm.bcast("sync", root=0)
+        self._gather()
+
+    def _keep_backup(self) -> None:
+        """At the start of a step, on every rank: a copy of its own particles as they are
+        (:meth:`restore_backup` puts them back on rank 0 if the step fails). Before the
+        first step rank 0 holds them all, and keeps a copy of its whole set instead."""
+        if self._local is None:
+            if self.rank != 0:
+                self._backup = None
+                return
+            p = self.particles
+            source = {name: getattr(p, name) for name in GATHERED}
+            source["ids"] = p.ids
+        else:
+            n_own = self._halo.n_own
+            source = {name: self._local[name][:n_own] for name in GATHERED + ("ids",)}
+        backup = self._backup
+        if backup is None or any(backup[k].shape != v.shape for k, v in source.items()):
+            self._backup = {k: v.copy() for k, v in source.items()}
+        else:
+            for k, v in source.items():
+                np.copyto(backup[k], v)
+
+    def save_backup(self) -> None:
+        """Rank 0, before a step (Simulation._save_backup): the ranks keep their particles
+        as the step starts (:meth:`_keep_backup`); rank 0 notes the step and time."""
+        self._backup_step = (self.step_index, self.time)
+
+    def restore_backup(self) -> None:
+        """Rank 0, after a failed step: its whole set takes the particles every rank kept
+        before that step."""
+        self.comm.bcast("restore", root=0)
+        self._gather(self._backup)
+        self.step_index, self.time = self._backup_step

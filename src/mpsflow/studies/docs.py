@@ -507,8 +507,8 @@ def _scaling(work: Path, workers: int, root: Path) -> Products:
                             ("docs/scaling.md", "scaling-model"): model})
 
 
-SCALING_VOLATILE = ("ms/step", "speed-up", "solve share", "halo + gather share",
-                    "compute [s]", "halo [s]", "latency [s]", "step without gather [s]")
+SCALING_VOLATILE = ("ms/step", "speed-up", "solve share", "halo share",
+                    "compute [s]", "halo [s]", "latency [s]", "step [s]")
 
 
 def _analytic(work: Path, workers: int, root: Path) -> Products:

@@ -15,8 +15,10 @@ ranks of n = N/P particles each, one core per rank:
 * latency: the exchanges of a step measured here, each to the 26 neighbours of a cube, plus
   per CG iteration (the iterations measured here, assumed not to grow with P) 3 reductions of
   log2(P) latencies and one exchange;
-* rank 0's gather of the whole set after every step (today's outputs) over one link, and the
-  memory that puts on rank 0.
+* rank 0's gather of the whole set over one link, which a run takes for each HDF5 frame and
+  checkpoint (the diagnostics and instruments are reduced across the ranks every step), and
+  the memory of the whole set, which rank 0 holds (every rank builds the whole case at set-up
+  today).
 """
 
 from __future__ import annotations
@@ -73,7 +75,7 @@ def measured_table(measured: dict[str, list[dict]]) -> str:
                 f"{100 * s['ppe_solve']:.0f} %", f"{100 * halo:.0f} %"])
     return md_table(["PPE solver", "ranks", "particles", "ms/step", "speed-up",
                      "PPE it/step", "ghosts per rank", "halo MB/step", "exchanges/step",
-                     "solve share", "halo + gather share"], body).strip("\n")
+                     "solve share", "halo share"], body).strip("\n")
 
 
 def model_rows(measured: dict[str, list[dict]], c_3d: float, particles: float = 1e8,
@@ -113,8 +115,8 @@ def model_table(rows: list[dict]) -> str:
                      f"{r['latency']:.4f}", f"{step:.3f}", f"{r['gather']:.2f}",
                      f"{r['rank0_gb']:.0f}"])
     return md_table(["nodes", "ranks", "particles per rank", "ghosts per rank",
-                     "compute [s]", "halo [s]", "latency [s]", "step without gather [s]",
-                     "rank-0 gather [s]", "rank-0 memory [GB]"], body).strip("\n")
+                     "compute [s]", "halo [s]", "latency [s]", "step [s]",
+                     "rank-0 gather per frame [s]", "rank-0 memory [GB]"], body).strip("\n")
 
 
 def one_thread_3d_cost(root: Path) -> float:

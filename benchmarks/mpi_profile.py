@@ -1,0 +1,121 @@
+"""Where a step over MPI ranks goes, piece by piece: the benchmark dam break (``mpsflow
+bench``'s sizes) on N ranks, one Numba thread per rank, with timers around the distributed
+step's parts, reported per timed step for every rank.
+
+    python benchmarks/mpi_profile.py --size 1m --ranks 2 --method petsc-hypre \
+        --mpiexec /usr/bin/mpirun
+
+(with an interpreter that has petsc4py for the PETSc methods, README "Several processes").
+The timers wrap: the decomposition (re-cuts, migration, ghosts), every ghost refresh, the
+connectivity flood fill, the local PPE assembly, the split of the owned rows
+(``DistributedSystem``), the PETSc matrix, the whole PPE solve, the records' reductions and
+rank 0's gathers. Pieces nest (the refreshes are inside the others), so they do not add up to
+the step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from mpsflow.parallel import launcher_options
+from mpsflow.studies.bench import case_overrides
+
+WORKER = r"""
+import collections, json, sys, time
+from mpi4py import MPI
+from mpsflow.parallel import halo as halo_module, linalg, stepper
+from mpsflow.studies.bench import timed_simulation
+
+warmup = int(sys.argv[2])
+spent = collections.defaultdict(float)
+
+
+def timed(owner, name, label):
+    original = getattr(owner, name, None)
+    if original is None:
+        return
+
+    def wrapper(*args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return original(*args, **kwargs)
+        finally:
+            spent[label] += time.perf_counter() - start
+
+    setattr(owner, name, wrapper)
+
+
+S, L = stepper.DistributedStepper, linalg
+for owner, name, label in [
+        (S, "_decomposition", "decomposition"), (halo_module.Halo, "refresh", "ghost refreshes"),
+        (S, "_reached", "flood fill"), (stepper, "assemble_ppe", "local PPE assembly"),
+        (L.DistributedSystem, "__init__", "owned rows split"),
+        (L.DistributedSolver, "_petsc_matrix", "PETSc matrix"),
+        (L.DistributedSolver, "solve", "PPE solve"), (S, "_reduce_records", "records"),
+        (S, "_gather", "rank-0 gathers")]:
+    timed(owner, name, label)
+step = S._step
+
+
+def counted_step(self):
+    if self.step_index == warmup:  # the timed steps start: on every rank alike
+        spent.clear()
+        spent["_start"] = time.perf_counter()
+    return step(self)
+
+
+S._step = counted_step
+sim, case, clock = timed_simulation(sys.argv)
+sim.run()
+steps = int(sys.argv[3])
+wall = time.perf_counter() - spent.pop("_start")
+report = {k: 1000 * v / steps for k, v in spent.items()}
+report["step"] = 1000 * wall / steps
+rows = MPI.COMM_WORLD.gather(report, root=0)
+if MPI.COMM_WORLD.Get_rank() == 0:
+    print(json.dumps(rows))
+"""
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--size", default="1m")
+    ap.add_argument("--ranks", type=int, default=2)
+    ap.add_argument("--warmup", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=6)
+    ap.add_argument("--method", default="cg-block-amg")
+    ap.add_argument("--mpiexec", default=None)
+    ap.add_argument("--python", default=sys.executable)
+    args = ap.parse_args()
+    mpiexec = args.mpiexec or (str(Path(args.python).parent / "mpiexec")
+                               if (Path(args.python).parent / "mpiexec").is_file()
+                               else shutil.which("mpiexec"))
+    if mpiexec is None:
+        sys.exit("mpi_profile: no mpiexec found (pip install \"mpsflow[mpi]\")")
+    name, overrides = case_overrides(args.size)
+    overrides["solver.mpi_method"] = args.method
+    env = dict(os.environ, MPSFLOW_THREADS="1", NUMBA_NUM_THREADS="1", OMP_NUM_THREADS="1")
+    done = subprocess.run([mpiexec, *launcher_options(mpiexec), "-n", str(args.ranks),
+                           args.python, "-c", WORKER, json.dumps([name, overrides]),
+                           str(args.warmup), str(args.steps)],
+                          capture_output=True, text=True, env=env)
+    if done.returncode != 0:
+        sys.exit(f"mpi_profile: the run failed: {done.stderr.strip()[-2000:]}")
+    rows = json.loads(done.stdout.strip().splitlines()[-1])
+    pieces = ["step"] + sorted({k for r in rows for k in r} - {"step"})
+    print(f"Size `{args.size}` on {args.ranks} ranks, `{args.method}`: ms per timed step "
+          f"({args.steps} after {args.warmup} warm-up steps).\n")
+    print("| piece | " + " | ".join(f"rank {r}" for r in range(len(rows))) + " |")
+    print("|---|" + "---|" * len(rows))
+    for piece in pieces:
+        print(f"| {piece} | " + " | ".join(f"{r.get(piece, 0.0):.1f}" for r in rows) + " |")
+
+
+if __name__ == "__main__":
+    main()
