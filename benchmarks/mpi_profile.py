@@ -8,8 +8,9 @@ step's parts, reported per timed step for every rank.
 (with an interpreter that has petsc4py for the PETSc methods, README "Several processes").
 The timers wrap: the decomposition (re-cuts, migration, ghosts), every ghost refresh, the
 connectivity flood fill, the local PPE assembly, the split of the owned rows
-(``DistributedSystem``), the PETSc matrix, the whole PPE solve, the records' reductions and
-rank 0's gathers. Pieces nest (the refreshes are inside the others), so they do not add up to
+(``DistributedSystem``), the PETSc matrix, the whole PPE solve, its products with the matrix
+and (``cg-amg``) its V-cycles, their exchanges of ghost rows and the hierarchy's set-up, the records' reductions and rank 0's
+gathers. Pieces nest (the refreshes are inside the others), so they do not add up to
 the step.
 """
 
@@ -18,12 +19,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import subprocess
 import sys
-from pathlib import Path
 
-from mpsflow.parallel import launcher_options
+from mpsflow.parallel import find_launcher, launcher_options
 from mpsflow.studies.bench import case_overrides
 
 WORKER = r"""
@@ -51,6 +50,7 @@ def timed(owner, name, label):
     setattr(owner, name, wrapper)
 
 
+from mpsflow.parallel import multigrid as distributed_amg
 S, L = stepper.DistributedStepper, linalg
 for owner, name, label in [
         (S, "_decomposition", "decomposition"), (halo_module.Halo, "refresh", "ghost refreshes"),
@@ -58,8 +58,27 @@ for owner, name, label in [
         (L.DistributedSystem, "__init__", "owned rows split"),
         (L.DistributedSolver, "_petsc_matrix", "PETSc matrix"),
         (L.DistributedSolver, "solve", "PPE solve"), (S, "_reduce_records", "records"),
-        (S, "_gather", "rank-0 gathers")]:
+        (S, "_gather", "rank-0 gathers"), (L.DistributedSystem, "matvec", "PPE products"),
+        (L, "_distributed_hierarchy", "cg-amg set-up"),
+        (distributed_amg.IndexHalo, "fetch", "cg-amg row exchanges")]:
     timed(owner, name, label)
+make_preconditioner = distributed_amg.DistributedHierarchy.preconditioner
+
+
+def timed_preconditioner(self, *args):
+    apply = make_preconditioner(self, *args)
+
+    def timed_apply(r):
+        start = time.perf_counter()
+        try:
+            return apply(r)
+        finally:
+            spent["cg-amg V-cycles"] += time.perf_counter() - start
+
+    return timed_apply
+
+
+distributed_amg.DistributedHierarchy.preconditioner = timed_preconditioner
 step = S._step
 
 
@@ -89,13 +108,11 @@ def main() -> None:
     ap.add_argument("--ranks", type=int, default=2)
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--steps", type=int, default=6)
-    ap.add_argument("--method", default="cg-block-amg")
+    ap.add_argument("--method", default="cg-amg")
     ap.add_argument("--mpiexec", default=None)
     ap.add_argument("--python", default=sys.executable)
     args = ap.parse_args()
-    mpiexec = args.mpiexec or (str(Path(args.python).parent / "mpiexec")
-                               if (Path(args.python).parent / "mpiexec").is_file()
-                               else shutil.which("mpiexec"))
+    mpiexec = find_launcher(args.python, args.mpiexec)
     if mpiexec is None:
         sys.exit("mpi_profile: no mpiexec found (pip install \"mpsflow[mpi]\")")
     name, overrides = case_overrides(args.size)

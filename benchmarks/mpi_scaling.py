@@ -9,8 +9,9 @@ efficiency, PPE iterations, the ghosts per rank, the halo traffic per step (byte
 refreshes, summed over ranks, and the messages), and where rank 0's step went (halo: the
 decomposition, the last refreshes and the reductions of the records; neighbours, assembly,
 solve, the rest). 1 rank is the one-process solver
-(``cg-amg``); N ranks use ``solver.mpi_method`` (default the built-in ``cg-block-amg``; pass
-``--method petsc-gamg`` where petsc4py is installed, with ``--mpiexec`` naming the launcher of
+(``cg-amg``); N ranks use ``solver.mpi_method`` (default the built-in distributed
+``cg-amg``; ``--method cg-block-amg`` for block Jacobi; ``--method petsc-gamg`` where
+petsc4py is installed, with ``--mpiexec`` naming the launcher of
 the MPI it was built against). Writes mpi.json and mpi.md to ``--out``.
 """
 
@@ -19,12 +20,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
-from mpsflow.parallel import launcher_options
+from mpsflow.parallel import find_launcher, launcher_options
 from mpsflow.studies.bench import case_overrides
 
 WORKER = r"""
@@ -66,14 +66,12 @@ def main() -> None:
     ap.add_argument("--ranks", default="1,2")
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--steps", type=int, default=10)
-    ap.add_argument("--method", default="cg-block-amg", help="solver.mpi_method on N > 1 ranks")
+    ap.add_argument("--method", default="cg-amg", help="solver.mpi_method on N > 1 ranks")
     ap.add_argument("--mpiexec", default=None, help="launcher (default: the one beside python)")
     ap.add_argument("--python", default=sys.executable)
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
-    mpiexec = args.mpiexec or (str(Path(args.python).parent / "mpiexec")
-                               if (Path(args.python).parent / "mpiexec").is_file()
-                               else shutil.which("mpiexec"))
+    mpiexec = find_launcher(args.python, args.mpiexec)
     if mpiexec is None:
         sys.exit("mpi_scaling: no mpiexec found (pip install \"mpsflow[mpi]\")")
     name, overrides = case_overrides(args.size)

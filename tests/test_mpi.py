@@ -72,6 +72,21 @@ def test_paths_to_the_surface_that_cross_the_cuts_again_and_again(ranks):
     assert min(int(k) for _, k in found) > 2  # the paths needed several rounds
 
 
+@pytest.mark.parametrize("ranks", [2, 3])
+def test_distributed_amg_is_the_galerkin_hierarchy_and_converges_as_one_process(ranks):
+    """cg-amg's hierarchy on a 2D Poisson matrix cut into row slabs: every level is P^T A P of
+    the whole matrix, the V-cycle is symmetric, and CG needs at most one iteration more than
+    with the one-process hierarchy (measured: 8 and 8). Coarsening each block on its own,
+    without keeping the rows at the cuts coarse, took 20 (tests/mpi/amg_check.py)."""
+    done = mpirun(ranks, str(HERE / "amg_check.py"))
+    assert done.returncode == 0, done.stderr[-2000:]
+    import re
+
+    found = re.findall(r"ok (\d+) (\d+) (\d+) (\d+)", done.stdout)
+    assert sorted(int(f[0]) for f in found) == list(range(ranks))
+    assert all(int(f[1]) <= int(f[2]) + 1 and int(f[3]) > 2 for f in found)
+
+
 def _serial_run(name: str, steps: int, preset: str | None, overrides: dict) -> Simulation:
     case = load_case(name, {"output.vtu": False, "output.hdf5": False,
                             "output.figures": False, **overrides}, preset=preset)
@@ -87,13 +102,18 @@ def _serial(name: str, steps: int, preset: str | None, overrides: dict):
     return _serial_run(name, steps, preset, overrides).particles
 
 
-@pytest.mark.parametrize("name,preset,steps", [
-    ("dam-break", None, 100),          # mps.c's stabilisers, the README's main case
-    ("dam-break", "consistent", 100),  # shifting, filter, extrapolated walls, corrected kernels
-    ("dam-break-gate", "consistent", 60),  # a moving wall (the gate is lifted), its
-                                           # acceleration in the extrapolated wall pressure
+@pytest.mark.parametrize("name,preset,steps,method,levels", [
+    # mps.c's stabilisers, the README's main case: 392 rows, below cg-amg's coarsest level
+    # (512 rows), so its preconditioner is the whole matrix factored on every rank
+    ("dam-break", None, 100, "cg-amg", 1),
+    ("dam-break", None, 100, "cg-block-amg", None),
+    # shifting, filter, extrapolated walls, corrected kernels
+    ("dam-break", "consistent", 100, "cg-amg", 1),
+    # a moving wall (the gate is lifted), its acceleration in the extrapolated wall pressure;
+    # 2,900 rows: cg-amg's levels are coarsened on the ranks
+    ("dam-break-gate", "consistent", 60, "cg-amg", 3),
 ])
-def test_two_ranks_give_the_particles_of_one(tmp_path, name, preset, steps):
+def test_two_ranks_give_the_particles_of_one(tmp_path, name, preset, steps, method, levels):
     """After the steps, 2 ranks and 1 rank agree to the solver's tolerance: positions within
     1e-9 l0, pressures within 1e-6 of rho g H (measured: 1e-15 m and 1e-9 Pa for the dam
     break, run to a solver rtol of 1e-12; the differences are summation order only)."""
@@ -102,11 +122,13 @@ def test_two_ranks_give_the_particles_of_one(tmp_path, name, preset, steps):
     out = tmp_path / "two.npz"
     args = [str(HERE / "run_case.py"), name, str(steps), str(out)]
     args += [preset] if preset else []
-    args += ["solver.rtol=1e-12"]
+    args += ["solver.rtol=1e-12", f"solver.mpi_method={method}"]
     done = mpirun(2, *args)
     assert done.returncode == 0, done.stderr[-2000:]
     two = np.load(out)
     assert int(two["ranks"]) == 2 and int(two["steps"]) == steps
+    if levels is not None:  # the distributed hierarchy's depth (at least ``levels``)
+        assert int(two["levels"]) >= levels
     case = load_case(name)
     l0 = case.particles.spacing
     head = case.physics.density * 9.81 * (one.position[one.kind == 0, -1].max()

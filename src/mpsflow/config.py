@@ -282,9 +282,10 @@ class SolverSettings(_Section):
         "cg-amg", description="the PPE solver of the GPU step (device = 'gpu'): CG with one "
         "V-cycle of classical AMG (built on the host by PyAMG, applied on the device, reused "
         "as cg-amg's hierarchy is), or with the diagonal")
-    mpi_method: Literal["cg-block-amg", "petsc-gamg", "petsc-hypre"] = Field(
-        "cg-block-amg", description="the PPE solver on several MPI ranks: CG with block-Jacobi "
-        "AMG (built in), or PETSc's CG with GAMG or hypre BoomerAMG (needs petsc4py)")
+    mpi_method: Literal["cg-amg", "cg-block-amg", "petsc-gamg", "petsc-hypre"] = Field(
+        "cg-amg", description="the PPE solver on several MPI ranks: CG with the one-process "
+        "classical AMG distributed over the ranks (built in), CG with block-Jacobi AMG (built "
+        "in, more iterations), or PETSc's CG with GAMG or hypre BoomerAMG (needs petsc4py)")
 
 
 class OutputSettings(_Section):

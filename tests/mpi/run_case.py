@@ -39,4 +39,6 @@ if parallel.rank() == 0:
              iterations=summary["ppe_iterations_mean"], neg=summary["neg_frac_mean"],
              rows=np.array(sim.rows, dtype=float), columns=np.array(columns),
              readings=np.array([[r[c] for c in columns] for r in sim.readings], dtype=float),
-             gathers=summary.get("mpi_host_gathers", -1), seen=np.array(seen))
+             gathers=summary.get("mpi_host_gathers", -1), seen=np.array(seen),
+             levels=getattr(getattr(getattr(sim.stepper, "solver", None), "hierarchy", None),
+                            "depth", -1))

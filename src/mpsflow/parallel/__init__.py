@@ -81,3 +81,15 @@ def launcher_options(launcher: str) -> list[str]:
     if "Open MPI" not in version and "OpenRTE" not in version:
         return []
     return (["--allow-run-as-root"] if os.geteuid() == 0 else []) + ["--oversubscribe"]
+
+
+def find_launcher(python: str, given: str | None = None) -> str | None:
+    """The MPI launcher for the benchmarks: ``given``, else the ``mpiexec`` beside the
+    interpreter ``python`` (the venv's MPICH wheel), else the one on PATH; None if none."""
+    import shutil
+    from pathlib import Path
+
+    if given:
+        return given
+    beside = Path(python).parent / "mpiexec"
+    return str(beside) if beside.is_file() else shutil.which("mpiexec")

@@ -4,7 +4,13 @@ Each rank assembles the PPE rows of its owned particles (the assembly of
 :mod:`mpsflow.pressure.assembly`, run on owned + ghost particles, whose owned rows are exact)
 and the ranks solve the global system together:
 
-``cg-block-amg`` (built in, needs only mpi4py): conjugate gradients over the global vector,
+``cg-amg`` (built in, needs only mpi4py): conjugate gradients over the global vector,
+preconditioned by the one-process solver's classical AMG distributed by rows
+(:mod:`mpsflow.parallel.multigrid`): each rank coarsens its own block, the couplings across
+the cuts enter every level's Galerkin operator, Gauss-Seidel is hybrid across the ranks, and
+the coarsest level is shared.
+
+``cg-block-amg`` (built in): conjugate gradients over the global vector,
 preconditioned by block Jacobi, each rank's block (its owned rows and columns) approximated by
 one V-cycle of the one-process solver's classical-AMG hierarchy
 (:class:`~mpsflow.pressure.multigrid.Hierarchy`: Ruge-Stuben levels from PyAMG, compiled
@@ -25,28 +31,22 @@ import scipy.sparse as sp
 
 from ..errors import CaseError, PressureSolveError
 
-MPI_SOLVERS = ("cg-block-amg", "petsc-gamg", "petsc-hypre")
+MPI_SOLVERS = ("cg-amg", "cg-block-amg", "petsc-gamg", "petsc-hypre")
 
 
 @nb.njit(cache=True)
-def _split_owned_rows(indptr, indices, data, n_rows, global_column):
-    """The owned rows (the first ``n_rows``) of a local PPE, each sorted by its local column:
-    all of them (local columns), their diagonal block (the owned columns, which are the local
-    rows below ``n_rows``) and their off-diagonal part (the ghosts' columns, numbered
-    globally by ``global_column`` and sorted by it). One pass with an insertion sort per row
-    (about 13 entries in 2D)."""
-    nnz = indptr[n_rows]
-    o_ptr = np.zeros(n_rows + 1, dtype=np.int32)
-    o_idx = np.empty(nnz, dtype=np.int32)
-    o_val = np.empty(nnz)
-    d_ptr = np.zeros(n_rows + 1, dtype=np.int32)
-    d_idx = np.empty(nnz, dtype=np.int32)
-    d_val = np.empty(nnz)
-    g_ptr = np.zeros(n_rows + 1, dtype=np.int64)
-    g_idx = np.empty(nnz, dtype=np.int64)
-    g_val = np.empty(nnz)
+def _split_owned_rows(indptr, indices, data, n_rows, global_column, o_idx, o_val, d_ptr,
+                      d_idx, d_val, g_ptr, g_idx, g_val):
+    """The owned rows (the first ``n_rows``) of a local PPE, each sorted by its local column,
+    into the arrays given: all of them (local columns; their row pointers are ``indptr``'s),
+    their diagonal block (the owned columns, which are the local rows below ``n_rows``) and
+    their off-diagonal part (the ghosts' columns, numbered globally by ``global_column`` and
+    sorted by it). One pass with an insertion sort per row (about 13 entries in 2D); returns
+    the entries of the two parts."""
     nd = 0
     ng = 0
+    d_ptr[0] = 0
+    g_ptr[0] = 0
     for i in range(n_rows):
         a, b = np.int64(indptr[i]), np.int64(indptr[i + 1])  # (signed: Numba's unsigned
         for m in range(a, b):  # arithmetic turns mixed expressions into floats)
@@ -75,11 +75,26 @@ def _split_owned_rows(indptr, indices, data, n_rows, global_column):
                 g_idx[k] = g
                 g_val[k] = o_val[m]
                 ng += 1
-        o_ptr[i + 1] = b
         d_ptr[i + 1] = nd
         g_ptr[i + 1] = ng
-    return (o_ptr, o_idx, o_val, d_ptr, d_idx[:nd], d_val[:nd], g_ptr, g_idx[:ng],
-            g_val[:ng])
+    return nd, ng
+
+
+class SplitSpace:
+    """The arrays of :func:`_split_owned_rows`, kept from one step to the next and grown by a
+    quarter when a step needs more (as :class:`~mpsflow.pressure.assembly.AssemblyBuffers`:
+    arrays allocated afresh every step cost page faults). A system split into them is valid
+    until the next split."""
+
+    def __init__(self):
+        self.arrays: dict[str, np.ndarray] = {}
+
+    def take(self, name: str, size: int, dtype) -> np.ndarray:
+        array = self.arrays.get(name)
+        if array is None or array.shape[0] < size or array.dtype != np.dtype(dtype):
+            array = np.empty(max(size, int(1.25 * size)), dtype=dtype)
+            self.arrays[name] = array
+        return array[:size]
 
 
 class DistributedSystem:
@@ -90,7 +105,7 @@ class DistributedSystem:
     and an owned particle's row is also its column in the owned block.
     """
 
-    def __init__(self, comm, halo, system):
+    def __init__(self, comm, halo, system, space: SplitSpace | None = None):
         from mpi4py import MPI
 
         self.comm, self.halo = comm, halo
@@ -100,18 +115,24 @@ class DistributedSystem:
         self.offset = comm.exscan(self.n_rows, op=MPI.SUM) or 0
         self.n_global = comm.allreduce(self.n_rows, op=MPI.SUM)
         self.row_particle = particle[:self.n_rows]
-        self.local_row_particle = particle  # every local row (owned, then ghosts)
         # The global row of every local particle (-1: no row), the ghosts' from their owners.
         global_row = np.full(n_local, -1, dtype=np.int64)
         global_row[self.row_particle] = self.offset + np.arange(self.n_rows)
         halo.refresh(global_row)
         self.global_row = global_row
         csr = system.csr
-        n, n_all = self.n_rows, particle.shape[0]
-        (o_ptr, o_idx, o_val, d_ptr, d_idx, d_val, g_ptr, g_idx,
-         g_val) = _split_owned_rows(csr.indptr, csr.indices, csr.data, n,
-                                    global_row[particle])
-        self.owned = sp.csr_matrix((o_val, o_idx, o_ptr), shape=(n, n_all), copy=False)
+        n = self.n_rows
+        space = space or SplitSpace()
+        nnz = int(csr.indptr[n])
+        # (o_*: each row sorted by local column, the scratch the two parts are cut from)
+        o_idx, o_val = space.take("o_idx", nnz, np.int32), space.take("o_val", nnz, float)
+        d_ptr = space.take("d_ptr", n + 1, np.int32)
+        d_idx, d_val = space.take("d_idx", nnz, np.int32), space.take("d_val", nnz, float)
+        g_ptr = space.take("g_ptr", n + 1, np.int64)
+        g_idx, g_val = space.take("g_idx", nnz, np.int64), space.take("g_val", nnz, float)
+        nd, ng = _split_owned_rows(csr.indptr, csr.indices, csr.data, n, global_row[particle],
+                                   o_idx, o_val, d_ptr, d_idx, d_val, g_ptr, g_idx, g_val)
+        d_idx, d_val, g_idx, g_val = d_idx[:nd], d_val[:nd], g_idx[:ng], g_val[:ng]
         # The block of the owned rows and columns, and the ghosts' columns by global number
         # (the two parts of PETSc's MPIAIJ).
         self.block = sp.csr_matrix((d_val, d_idx, d_ptr), shape=(n, n), copy=False)
@@ -119,31 +140,83 @@ class DistributedSystem:
         from ..pressure.multigrid import CSR
 
         self.block_csr = CSR(d_ptr.view(np.uint32), d_idx.view(np.uint32), d_val)
-        self.work = np.zeros(n_local)
+        self._row_offsets = None
+        self._coupling = None
+
+    @property
+    def row_offsets(self) -> np.ndarray:
+        """Every rank's first global row, and the total (size + 1 values; collective the
+        first time)."""
+        if self._row_offsets is None:
+            self._row_offsets = np.concatenate(
+                [[0], np.cumsum(self.comm.allgather(self.n_rows))]).astype(np.int64)
+        return self._row_offsets
+
+    def off_matrix(self) -> sp.csr_matrix:
+        """The owned rows' couplings to other ranks' rows, by global column."""
+        g_ptr, g_idx, g_val = self.off_block
+        return sp.csr_matrix((g_val, g_idx, g_ptr), shape=(self.n_rows, self.n_global))
+
+    @property
+    def coupling(self):
+        """The owned rows' couplings to other ranks' rows, with the halo that brings those
+        rows' values (:class:`~mpsflow.parallel.multigrid.IndexHalo`; collective the first
+        time)."""
+        if self._coupling is None:
+            from .multigrid import _Coupling
+
+            self._coupling = _Coupling.from_global(self.comm, self.row_offsets,
+                                                   self.off_matrix())
+        return self._coupling
 
     def matvec(self, x: np.ndarray) -> np.ndarray:
-        """A x for the owned rows, x the owned part of the global vector."""
-        work = self.work
-        work[self.row_particle] = x
-        self.halo.refresh(work)
-        return self.owned @ work[self.local_row_particle]
+        """A x for the owned rows, x the owned part of the global vector: the compiled
+        product with the owned block, plus the couplings to the other ranks' rows."""
+        from ..pressure.multigrid import _matvec
+
+        block = self.block_csr
+        y = np.empty(self.n_rows)
+        _matvec(block.indptr, block.indices, block.data, np.ascontiguousarray(x, float), y)
+        coupling = self.coupling
+        ghosts = coupling.halo.fetch(x)
+        if coupling.rows.shape[0]:
+            y[coupling.rows] += coupling.block @ ghosts
+        return y
+
+
+@nb.njit(cache=True)
+def _cg_update(x, r, p, q, alpha):
+    """x += alpha p, r -= alpha q in place; returns r.r (this rank's part)."""
+    rr = 0.0
+    for i in range(x.shape[0]):
+        x[i] += alpha * p[i]
+        r[i] -= alpha * q[i]
+        rr += r[i] * r[i]
+    return rr
+
+
+@nb.njit(cache=True)
+def _new_direction(p, z, beta):
+    for i in range(p.shape[0]):
+        p[i] = z[i] + beta * p[i]
 
 
 def _pcg(dsys: DistributedSystem, b: np.ndarray, x0: np.ndarray, rtol: float,
          max_iterations: int, precondition) -> tuple[np.ndarray, int, float]:
     """Preconditioned CG on the global system: (x, iterations or -1, true relative residual).
-    Every rank takes the same decisions: they follow global dot products only."""
+    Every rank takes the same decisions: they follow global dot products only. The vector
+    updates are compiled and in place (temporaries of a million doubles cost page faults)."""
     from mpi4py import MPI
 
     comm = dsys.comm
 
-    def dots(*pairs):
-        local = np.array([float(np.dot(a, c)) for a, c in pairs])
-        total = np.empty_like(local)
-        comm.Allreduce(local, total, op=MPI.SUM)
-        return total
+    def total(*values):
+        local = np.array(values, dtype=float)
+        out = np.empty_like(local)
+        comm.Allreduce(local, out, op=MPI.SUM)
+        return out
 
-    (bb,) = dots((b, b))
+    (bb,) = total(float(np.dot(b, b)))
     norm_b = np.sqrt(bb)
     if norm_b == 0.0:
         return np.zeros_like(b), 0, 0.0
@@ -151,28 +224,25 @@ def _pcg(dsys: DistributedSystem, b: np.ndarray, x0: np.ndarray, rtol: float,
     r = b - dsys.matvec(x)
     z = precondition(r)
     p = z.copy()
-    rz, rr = dots((r, z), (r, r))
+    rz, rr = total(float(np.dot(r, z)), float(np.dot(r, r)))
     iterations = 0
     while np.sqrt(rr) > rtol * norm_b:
         if iterations >= max_iterations:
             iterations = -1
             break
         ap = dsys.matvec(p)
-        (pap,) = dots((p, ap))
+        (pap,) = total(float(np.dot(p, ap)))
         if not pap > 0.0:
             iterations = -1  # breakdown: reported by the residual check
             break
-        alpha = rz / pap
-        x += alpha * p
-        r -= alpha * ap
+        local_rr = _cg_update(x, r, p, ap, rz / pap)
         iterations += 1
         z = precondition(r)
-        rz_new, rr = dots((r, z), (r, r))
-        p *= rz_new / rz
-        p += z
+        rz_new, rr = total(float(np.dot(r, z)), local_rr)
+        _new_direction(p, z, rz_new / rz)
         rz = rz_new
     true = b - dsys.matvec(x)
-    (tt,) = dots((true, true))
+    (tt,) = total(float(np.dot(true, true)))
     return x, iterations, float(np.sqrt(tt) / norm_b)
 
 
@@ -227,7 +297,9 @@ class DistributedSolver:
         """Build the preconditioner from ``dsys`` (the system it was built from before a
         checkpoint) and take the policy's counters: a resumed run then continues as the
         uninterrupted one did."""
-        if self.method == "cg-block-amg":
+        if self.method == "cg-amg":
+            self.hierarchy = _distributed_hierarchy(self.comm, dsys)
+        elif self.method == "cg-block-amg":
             self.hierarchy = _block_hierarchy(self.comm, dsys.block)
         else:
             a = self._petsc_matrix(dsys)
@@ -273,6 +345,17 @@ class DistributedSolver:
         return x, iterations, residual
 
     def _attempt(self, dsys, b, x0, rebuild: bool):
+        if self.method == "cg-amg":
+            limit = (self.max_iterations if rebuild else
+                     min(self.max_iterations, 3 * self.fresh_iterations + 10))
+            if rebuild or self.hierarchy is None:
+                self.hierarchy = _distributed_hierarchy(self.comm, dsys)
+            try:
+                precondition = self.hierarchy.preconditioner(dsys.block_csr, dsys.coupling)
+            except np.linalg.LinAlgError:  # (raised on every rank alike)
+                raise PressureSolveError("PPE solve (cg-amg over ranks): a row without a "
+                                         "positive diagonal") from None
+            return _pcg(dsys, b, x0, self.rtol, limit, precondition)
         if self.method == "cg-block-amg":
             limit = (self.max_iterations if rebuild else
                      min(self.max_iterations, 3 * self.fresh_iterations + 10))
@@ -376,3 +459,15 @@ def _block_hierarchy(comm, block: sp.csr_matrix):
         raise PressureSolveError("PPE block preconditioner: a coarse level is not positive "
                                  "definite on some rank")
     return hierarchy
+
+
+def _distributed_hierarchy(comm, dsys: DistributedSystem):
+    """The distributed classical-AMG hierarchy of ``dsys``
+    (:class:`~mpsflow.parallel.multigrid.DistributedHierarchy`); a failed build fails on every
+    rank alike."""
+    from .multigrid import DistributedHierarchy
+
+    try:
+        return DistributedHierarchy(comm, dsys.block, dsys.off_matrix())
+    except np.linalg.LinAlgError as err:
+        raise PressureSolveError(f"PPE preconditioner over ranks (cg-amg): {err}") from None

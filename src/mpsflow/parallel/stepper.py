@@ -48,12 +48,13 @@ from ..particles import FIELDS as PARTICLE_ARRAYS
 from ..particles import FLUID, WALL
 from ..pressure import SOURCE_TERMS, SURFACE_DETECTORS, SourceContext, SurfaceContext
 from ..pressure import assemble_ppe
-from ..pressure.assembly import _connected_to_surface, solved_rows
+from ..pressure.assembly import AssemblyBuffers, _connected_to_surface, solved_rows
 from ..pressure.gradients import GRADIENTS
 from ..pressure.sources import NEEDS_START_DENSITY, NEEDS_START_RATE
 from ..step import NEIGHBOUR_SKIN, StepStats
 from . import linalg
 from .halo import Halo, balanced_cuts, migrate
+from .multigrid import IndexHalo
 
 # Ghosts reach this many spacings beyond the largest radius: particles may move up to half of
 # it, after the ghosts were chosen, before an owned particle could miss a neighbour (checked
@@ -130,6 +131,10 @@ class DistributedStepper:
         self.statistics: tuple | None = None  # (fluid_summary, speed, outside) of the last step
         self.instrument_sums = None  # (step, sums, maxima) reduced over the ranks
         self._backup = None  # each rank's own particles before the step in progress
+        # The PPE's arrays, kept from step to step (fresh ones each step cost page faults:
+        # AssemblyBuffers); the assembly's and those of the owned rows' split.
+        self._ppe_buffers = AssemblyBuffers()
+        self._split_space = linalg.SplitSpace()
         self._backup_step = (0, 0.0)
         # Per step, for the benchmark: ghosts held and bytes sent in halo refreshes.
         self.last_ghosts = 0
@@ -450,8 +455,9 @@ class DistributedStepper:
         rows = solved_rows(kind)
         system = assemble_ppe(pos, kind, surface, nl.indptr, nl.indices, d.re_laplacian,
                               d.n0_laplacian, d.lam, rho, scheme.compressibility, dt, rows,
-                              laplacian=scheme.laplacian, spacing=d.spacing, reached=reached)
-        dsys = linalg.DistributedSystem(comm, halo, system)
+                              buffers=self._ppe_buffers, laplacian=scheme.laplacian,
+                              spacing=d.spacing, reached=reached)
+        dsys = linalg.DistributedSystem(comm, halo, system, self._split_space)
         row_particle = dsys.row_particle
         rhs = source[row_particle]
         rhs[surface[row_particle] != 0] = 0.0  # Dirichlet rows: P = 0
@@ -539,8 +545,12 @@ class DistributedStepper:
             fluid_neighbour_count(pos, kind, nl.indptr, nl.indices, COUNT_RADIUS * d.spacing,
                                   local["fluid_count"])
         self.last_ghosts = halo.n_ghost
-        self.last_halo_bytes = halo.bytes_sent - self._bytes_at_start
-        self.last_exchanges = halo.exchanges - self._exchanges_at_start
+        # (ghost particles' refreshes, and the rows that CG's products and cg-amg's V-cycles
+        # exchange)
+        self.last_halo_bytes = (halo.bytes_sent - self._bytes_at_start
+                                + IndexHalo.bytes_sent - self._rows_bytes_at_start)
+        self.last_exchanges = (halo.exchanges - self._exchanges_at_start
+                               + IndexHalo.fetches - self._row_fetches_at_start)
         self.last_messages = int(np.count_nonzero([i.size for i in halo.send_index]))
         self.step_index += 1
         self.time = self.step_index * dt
@@ -605,6 +615,8 @@ class DistributedStepper:
             self._recut = False
             self._stored_partition = self._stored_preconditioner = None
         self._bytes_at_start, self._exchanges_at_start = halo.bytes_sent, halo.exchanges
+        self._rows_bytes_at_start = IndexHalo.bytes_sent
+        self._row_fetches_at_start = IndexHalo.fetches
         return halo, self._local
 
     def _moved(self, position, anchor) -> float:

@@ -488,11 +488,15 @@ BENCH_VOLATILE = ("ms/step", "µs per particle-step", "peak RSS [MB]", "bytes/pa
                   "share of the step moving walls")
 
 def _bench_mpi(work: Path, workers: int, root: Path) -> Products:
-    out = work / "mpi-builtin"
-    subprocess.run([sys.executable, str(_repo_root() / "benchmarks" / "mpi_scaling.py"),
-                    "--size", "1m", "--ranks", "1,2", "--out", str(out)], check=True)
-    return Products(files={"docs/bench/mpi-builtin/mpi.json": out / "mpi.json",
-                           "docs/bench/mpi-builtin/mpi.md": out / "mpi.md"})
+    files = {}
+    for method, folder in (("cg-amg", "mpi-cg-amg"), ("cg-block-amg", "mpi-builtin")):
+        out = work / folder
+        subprocess.run([sys.executable, str(_repo_root() / "benchmarks" / "mpi_scaling.py"),
+                        "--size", "1m", "--ranks", "1,2", "--method", method,
+                        "--out", str(out)], check=True)
+        files[f"docs/bench/{folder}/mpi.json"] = out / "mpi.json"
+        files[f"docs/bench/{folder}/mpi.md"] = out / "mpi.md"
+    return Products(files=files)
 
 
 def _scaling(work: Path, workers: int, root: Path) -> Products:
@@ -577,10 +581,12 @@ TARGETS: dict[str, Target] = {t.name: t for t in [
            "docs/bench/bench-2d.json and bench-3d.json)", ("README.md", "docs/speed.md"),
            _readme_bench, "under a second (no run)", checked=True, volatile=BENCH_VOLATILE,
            blocks=(("README.md", "readme-bench"), ("docs/speed.md", "readme-bench"))),
-    Target("bench-mpi", "python benchmarks/mpi_scaling.py --size 1m --ranks 1,2 --out OUT",
-           (), _bench_mpi, "about 2 min (a million particles on 1, then 2 ranks)",
+    Target("bench-mpi", "python benchmarks/mpi_scaling.py --size 1m --ranks 1,2 --method "
+           "cg-amg|cg-block-amg --out OUT", (), _bench_mpi,
+           "about 5 min (a million particles on 1, then 2 ranks, for each built-in solver)",
            volatile=SCALING_VOLATILE,
-           files=("docs/bench/mpi-builtin/mpi.json", "docs/bench/mpi-builtin/mpi.md")),
+           files=("docs/bench/mpi-cg-amg/mpi.json", "docs/bench/mpi-cg-amg/mpi.md",
+                  "docs/bench/mpi-builtin/mpi.json", "docs/bench/mpi-builtin/mpi.md")),
     Target("scaling", "python -m mpsflow.studies.docs --only scaling (from "
            "docs/bench/mpi-*/mpi.json and bench-3d.json; the PETSc rows by "
            "benchmarks/mpi_scaling.py --method petsc-hypre|petsc-gamg, see docs/scaling.md)",

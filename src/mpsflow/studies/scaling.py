@@ -10,8 +10,9 @@ ranks of n = N/P particles each, one core per rank:
 * ghosts: a cube of side s = n^(1/3) spacings per rank (recursive bisection; today's slabs
   cannot cut 10^8 particles into thousands of ranks, a slab must be wider than its ghost
   layer), the layer h = largest radius + 2 spacings thick: g = (s + 2h)^3 - s^3;
-* halo traffic: g times the bytes per ghost per step measured here (all refreshes of a step
-  with the PETSc solver), over the node's link shared by its ranks;
+* halo traffic: g times the bytes per ghost per step measured here (all refreshes of a step,
+  the rows the default solver ``cg-amg`` exchanges included), over the node's link shared by
+  its ranks;
 * latency: the exchanges of a step measured here, each to the 26 neighbours of a cube, plus
   per CG iteration (the iterations measured here, assumed not to grow with P) 3 reductions of
   log2(P) latencies and one exchange;
@@ -38,7 +39,10 @@ CORES_PER_NODE = 32
 GATHER_BYTES_PER_PARTICLE = 8 * (2 * 3 + 3) + 1 + 8  # position, velocity, 3 scalars, flag, id
 RANK0_BYTES_PER_PARTICLE = 800  # the one-process footprint measured at a million (README)
 
-MEASURED_LABELS = {"builtin": "`cg-block-amg` (built in)", "petsc-hypre": "`petsc-hypre`",
+# docs/bench/mpi-<key>/mpi.json; "builtin" holds the block-Jacobi runs (the first built-in
+# solver, the default before cg-amg).
+MEASURED_LABELS = {"cg-amg": "`cg-amg` (built in, default)",
+                   "builtin": "`cg-block-amg` (built in)", "petsc-hypre": "`petsc-hypre`",
                    "petsc-gamg": "`petsc-gamg`"}
 
 
@@ -81,8 +85,9 @@ def measured_table(measured: dict[str, list[dict]]) -> str:
 def model_rows(measured: dict[str, list[dict]], c_3d: float, particles: float = 1e8,
                nodes=(1, 10, 100), largest_radius: float = 2.1) -> list[dict]:
     """The model's per-step times for ``particles`` 3D particles on each node count."""
-    petsc = measured.get("petsc-hypre") or measured.get("petsc-gamg")
-    two = next(r for r in petsc if r["ranks"] == 2)
+    solver = (measured.get("cg-amg") or measured.get("petsc-hypre")
+              or measured.get("petsc-gamg"))
+    two = next(r for r in solver if r["ranks"] == 2)
     ghosts_measured = sum(two["ghosts_per_rank"])
     bytes_per_ghost = two["halo_bytes_per_step"] / max(ghosts_measured, 1)
     exchanges = two["exchanges_per_step"]

@@ -1,0 +1,305 @@
+"""Classical algebraic multigrid over MPI ranks: the one-process hierarchy of
+:mod:`mpsflow.pressure.multigrid`, distributed by rows (``solver.mpi_method = "cg-amg"``).
+
+Each rank coarsens the block of its own rows and columns with the one-process set-up
+(Ruge-Stuben splitting and classical interpolation from PyAMG's kernels), with one change:
+every row coupled to another rank's rows stays a coarse point (:func:`_interpolation`). The
+interpolation P is then block diagonal over the ranks, and the Galerkin operator P^T A P of
+the whole matrix has two kinds of blocks: a rank's own block P_i^T A_ii P_i, computed
+locally, and the couplings across the cuts P_i^T A_ij P_j, computed from the rows of P_j that
+the owners send for the ghost columns of each level. Every level is the Galerkin operator of
+the whole matrix, as on one process.
+
+The rows at the cuts do not coarsen, so the levels stop shrinking once they are most of a
+level (or at ``COARSEST_ROWS`` rows over all ranks); that coarsest level of all ranks is then
+gathered onto every rank as one sparse matrix, which each rank factors (SuperLU) and solves
+alike (agglomeration, as hypre and GAMG gather their coarse levels onto fewer processes).
+
+The cycle is the one-process V(1,1) cycle, with Gauss-Seidel hybrid across the ranks as it is
+across the threads' row blocks on one process: each rank sweeps its rows with the other
+ranks' values of before the sweep (exchanged first), forward before restriction and backward
+after prolongation, which keeps the cycle symmetric and CG applicable. Per cycle a level
+exchanges ghost values twice (for the residual after the pre-smoothing, and before the
+post-smoothing); the coarsest level is one all-gather.
+
+Limits: the gathered coarsest level holds the rows at every cut (in 2D about the column's
+height in spacings times a few layers per cut), so with many ranks it grows with their count,
+and every rank solves it; beyond some tens of ranks it would have to be coarsened further
+across the ranks.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..pressure.multigrid import (CSR, _diagonal, _forward_sweep_from_zero,
+                                  _hybrid_gauss_seidel, _matvec, _residual)
+
+# Coarsening stops when the levels hold this many rows over all ranks, when a level keeps
+# more than STALLED of the rows of the one before on some rank (the rows at the cuts stay
+# coarse), or after MAX_LEVELS levels.
+COARSEST_ROWS = 512
+STALLED = 0.75
+MAX_LEVELS = 12
+THETA = 0.25  # classical strength threshold, as on one process
+
+
+class IndexHalo:
+    """The values of a distributed vector at other ranks' indices: ``needed`` are global
+    indices (sorted, none of this rank's), ``offsets`` every rank's first index (size + 1
+    values). :meth:`fetch` returns their current values in ``needed``'s order (one
+    all-to-all)."""
+
+    # Totals over every IndexHalo of this process (the step's traffic, mpi_scaling.py).
+    bytes_sent = 0
+    fetches = 0
+
+    def __init__(self, comm, offsets: np.ndarray, needed: np.ndarray):
+        self.comm = comm
+        size = comm.Get_size()
+        needed = np.asarray(needed, dtype=np.int64)
+        owner = np.searchsorted(offsets, needed, side="right") - 1
+        self.recv_counts = np.bincount(owner, minlength=size).astype(np.int64)
+        requests = [needed[owner == r] - offsets[r] for r in range(size)]
+        asked = comm.alltoall(requests)
+        self.send_index = np.concatenate([np.asarray(a, dtype=np.int64) for a in asked]) \
+            if asked else np.zeros(0, dtype=np.int64)
+        self.send_counts = np.array([len(a) for a in asked], dtype=np.int64)
+        self.send_displ = np.concatenate([[0], np.cumsum(self.send_counts)[:-1]])
+        self.recv_displ = np.concatenate([[0], np.cumsum(self.recv_counts)[:-1]])
+        self.n = needed.shape[0]
+        self._send = np.empty(self.send_index.shape[0])
+        self.exchanges = 0
+
+    def fetch(self, x: np.ndarray) -> np.ndarray:
+        from mpi4py import MPI
+
+        np.take(x, self.send_index, out=self._send)
+        out = np.empty(self.n)
+        self.comm.Alltoallv([self._send, (self.send_counts, self.send_displ), MPI.DOUBLE],
+                            [out, (self.recv_counts, self.recv_displ), MPI.DOUBLE])
+        self.exchanges += 1
+        IndexHalo.bytes_sent += self._send.nbytes
+        IndexHalo.fetches += 1
+        return out
+
+
+def _offsets(comm, n: int) -> np.ndarray:
+    return np.concatenate([[0], np.cumsum(comm.allgather(int(n)))]).astype(np.int64)
+
+
+def _compact(m: sp.csr_matrix) -> tuple[np.ndarray, sp.csr_matrix, np.ndarray]:
+    """(rows with entries, those rows with columns renumbered 0.. over the columns present,
+    the columns present): a coupling block kept only where it is not empty."""
+    m = sp.csr_matrix(m)
+    m.eliminate_zeros()
+    rows = np.flatnonzero(np.diff(m.indptr)).astype(np.int64)
+    kept = m[rows]
+    columns, local = np.unique(kept.indices, return_inverse=True)
+    compact = sp.csr_matrix((kept.data, local.astype(np.int32), kept.indptr),
+                            shape=(rows.shape[0], columns.shape[0]))
+    return rows, compact, columns.astype(np.int64)
+
+
+class _Coupling:
+    """A level's couplings to other ranks' rows: the rows that have any, their entries on
+    compact ghost columns, and the halo that brings those columns' values."""
+
+    def __init__(self, comm, offsets, rows, block, columns):
+        self.rows, self.block, self.columns = rows, block, columns
+        self.halo = IndexHalo(comm, offsets, columns)
+
+    @classmethod
+    def from_global(cls, comm, offsets, m: sp.csr_matrix) -> "_Coupling":
+        rows, block, columns = _compact(m)
+        return cls(comm, offsets, rows, block, columns)
+
+    def subtract(self, x: np.ndarray, b: np.ndarray) -> None:
+        """b[rows] -= A_off x_ghost, the ghosts' values fetched from their owners."""
+        ghosts = self.halo.fetch(x)
+        if self.rows.shape[0]:
+            b[self.rows] -= self.block @ ghosts
+
+    def exchanges(self) -> int:
+        return self.halo.exchanges
+
+
+def _owners_rows(comm, offsets, p: sp.csr_matrix, coarse_offset: int,
+                 wanted: np.ndarray, coarse_total: int) -> sp.csr_matrix:
+    """The rows ``wanted`` (global fine indices of other ranks, sorted) of the block-diagonal
+    P, with global coarse columns: each owner sends its rows of P, its columns shifted by its
+    coarse offset. ``wanted`` is sorted and the owners hold consecutive ranges, so the rows
+    come back in rank order = ``wanted``'s order."""
+    size = comm.Get_size()
+    owner = np.searchsorted(offsets, wanted, side="right") - 1
+    asked = comm.alltoall([wanted[owner == r] - offsets[r] for r in range(size)])
+    replies = []
+    for local in asked:
+        rows = p[np.asarray(local, dtype=np.int64)]
+        rows.indices = rows.indices.astype(np.int64) + coarse_offset
+        replies.append(sp.csr_matrix((rows.data, rows.indices, rows.indptr),
+                                     shape=(rows.shape[0], coarse_total)))
+    answers = comm.alltoall(replies)
+    return sp.csr_matrix(sp.vstack(answers, format="csr"), shape=(wanted.shape[0],
+                                                                  coarse_total))
+
+
+def _interpolation(a: sp.csr_matrix, cut_rows: np.ndarray) -> sp.csr_matrix | None:
+    """Classical interpolation of a rank's block (the one-process set-up: classical strength
+    theta = 0.25, RS splitting, modified classical interpolation), with every row coupled
+    across a cut kept coarse. P is then block diagonal over the ranks and no fine point needs
+    a value from another rank. Coarsening each block on its own instead, the fine points on
+    either side of a cut are interpolated as if the cut were a Dirichlet boundary, the coarse
+    levels miss the smooth errors across it, and the iterations grow with the size (300 x 300
+    Poisson matrix split in 2: 27 CG iterations against 8 on one process; with the rows at
+    the cut kept coarse, 8). None when the splitting leaves no coarse or no fine point."""
+    from pyamg.classical import split
+    from pyamg.strength import classical_strength_of_connection
+
+    from ..pressure.multigrid import _classical_interpolation
+
+    a = sp.csr_matrix(a)
+    a.sort_indices()
+    strength = classical_strength_of_connection(a, theta=THETA)
+    splitting = split.RS(strength)
+    splitting[cut_rows] = 1
+    coarse_points = int(splitting.sum())
+    if coarse_points in (0, len(splitting)):
+        return None
+    return sp.csr_matrix(_classical_interpolation(a, strength, splitting))
+
+
+def _any(comm, flag: bool) -> bool:
+    """Whether ``flag`` holds on any rank (so that every rank decides alike)."""
+    from mpi4py import MPI
+
+    return bool(comm.allreduce(int(flag), op=MPI.MAX))
+
+
+def _uint_csr(m: sp.csr_matrix) -> CSR:
+    return CSR(m.indptr.astype(np.uint32), m.indices.astype(np.uint32),
+               np.ascontiguousarray(m.data, dtype=np.float64))
+
+
+class DistributedHierarchy:
+    """One rank's part of the hierarchy (see the module's notes): per level its own block
+    (CSR and diagonal), its couplings across the cuts, P and R = P^T of its rows; and the
+    gathered coarsest level's sparse LU factors."""
+
+    def __init__(self, comm, block: sp.csr_matrix, off: sp.csr_matrix):
+        self.comm = comm
+        n = block.shape[0]
+        if _any(comm, n == 0):
+            raise np.linalg.LinAlgError("a rank without PPE rows")
+        offsets = _offsets(comm, n)
+        self.blocks, self.diagonals, self.couplings = [None], [None], [None]
+        self.P, self.R = [], []
+        off = sp.csr_matrix(off)  # global columns
+        a = sp.csr_matrix(block)
+        self.sizes = [n]
+        coupling = _Coupling.from_global(comm, offsets, off)
+        while True:
+            last = _any(comm, len(self.sizes) >= MAX_LEVELS) or offsets[-1] <= COARSEST_ROWS
+            p = None if last else _interpolation(a, coupling.rows)
+            if not last and _any(comm, p is None or p.shape[1] > STALLED * a.shape[0]):
+                last = True
+            if last:
+                break
+            if len(self.sizes) > 1:  # (the finest level smooths with today's matrix)
+                csr = _uint_csr(a)
+                diag = np.zeros(a.shape[0])
+                _diagonal(csr.indptr, csr.indices, csr.data, diag)
+                if _any(comm, not np.all(diag > 0.0)):
+                    raise np.linalg.LinAlgError("a coarse level has a non-positive diagonal")
+                self.blocks.append(csr)
+                self.diagonals.append(diag)
+                self.couplings.append(coupling)
+            self.P.append(_uint_csr(p))
+            self.R.append(_uint_csr(p.T.tocsr()))
+            # The next level: P_i^T A_ii P_i here, and P_i^T A_ij P_j with P_j's rows from
+            # their owners.
+            coarse_offsets = _offsets(comm, p.shape[1])
+            coarse_total = int(coarse_offsets[-1])
+            rows, compact, columns = _compact(off)
+            ghost_p = _owners_rows(comm, offsets, p, int(coarse_offsets[comm.rank]), columns,
+                                   coarse_total)
+            off = sp.csr_matrix(p[rows].T.tocsr() @ (compact @ ghost_p),
+                                shape=(p.shape[1], coarse_total))
+            a = sp.csr_matrix(p.T.tocsr() @ (a @ p))
+            offsets = coarse_offsets
+            coupling = _Coupling.from_global(comm, offsets, off)
+            self.sizes.append(a.shape[0])
+        self.depth = len(self.sizes)  # (1: a small matrix, solved whole on every rank)
+        # The coarsest level of every rank, gathered onto every rank as one sparse matrix.
+        own, cross = a.tocoo(), off.tocoo()
+        start = int(offsets[comm.rank])
+        parts = comm.allgather((np.concatenate([own.row, cross.row]) + start,
+                                np.concatenate([own.col + start, cross.col]),
+                                np.concatenate([own.data, cross.data])))
+        total = int(offsets[-1])
+        gathered = sp.csr_matrix((np.concatenate([q[2] for q in parts]),
+                                  (np.concatenate([q[0] for q in parts]),
+                                   np.concatenate([q[1] for q in parts]))),
+                                 shape=(total, total))
+        gathered.sum_duplicates()
+        gathered.sort_indices()
+        from scipy.sparse.linalg import splu
+
+        # (SuperLU is deterministic: every rank gets the same factors and solutions)
+        self.coarse_factors = splu(gathered.tocsc(), permc_spec="MMD_AT_PLUS_A")
+        self.coarse_offsets = offsets
+
+    def exchanges(self) -> int:
+        return sum(c.exchanges() for c in self.couplings if c is not None)
+
+    def preconditioner(self, block: CSR, finest: "_Coupling"):
+        """z = M^-1 r, one V-cycle whose finest level smooths with today's block and
+        couplings ``finest`` (the coarse levels are those of the build, as on one process).
+        The z returned is valid until the next call."""
+        from mpi4py import MPI
+
+        comm = self.comm
+        depth = self.depth
+        diag0 = np.zeros(block.size)
+        _diagonal(block.indptr, block.indices, block.data, diag0)
+        if _any(comm, not np.all(diag0 > 0.0)):
+            raise np.linalg.LinAlgError("a row without a positive diagonal")
+        blocks = [block] + self.blocks[1:]
+        diagonals = [diag0] + self.diagonals[1:]
+        couplings = [finest] + self.couplings[1:]
+        sizes = self.sizes
+        coarse = self.coarse_offsets
+        counts = np.diff(coarse)
+        gathered = np.empty(int(coarse[-1]))
+        coarse_solve = self.coarse_factors.solve
+        frozen = [np.empty(m) for m in sizes[:-1]]
+        rhs = [np.empty(m) for m in sizes[:-1]]
+        b = [None] + [np.empty(m) for m in sizes[1:]]
+        x = [np.empty(m) for m in sizes]
+        res = [np.empty(m) for m in sizes]
+        mine = slice(int(coarse[comm.rank]), int(coarse[comm.rank + 1]))
+
+        def apply(r: np.ndarray) -> np.ndarray:
+            b[0] = np.ascontiguousarray(r, dtype=np.float64)
+            for k in range(depth - 1):  # down: pre-smooth from zero, restrict the residual
+                a = blocks[k]
+                _forward_sweep_from_zero(a.indptr, a.indices, a.data, diagonals[k], x[k], b[k])
+                _residual(a.indptr, a.indices, a.data, x[k], b[k], res[k])
+                couplings[k].subtract(x[k], res[k])
+                rk = self.R[k]
+                _matvec(rk.indptr, rk.indices, rk.data, res[k], b[k + 1])
+            comm.Allgatherv(b[depth - 1], [gathered, (counts, coarse[:-1]), MPI.DOUBLE])
+            x[depth - 1][:] = coarse_solve(gathered)[mine]
+            for k in range(depth - 2, -1, -1):  # up: prolong, then post-smooth backwards
+                pk = self.P[k]
+                _matvec(pk.indptr, pk.indices, pk.data, x[k + 1], res[k])
+                x[k] += res[k]
+                np.copyto(rhs[k], b[k])
+                couplings[k].subtract(x[k], rhs[k])
+                a = blocks[k]
+                _hybrid_gauss_seidel(a.indptr, a.indices, a.data, diagonals[k], x[k], rhs[k],
+                                     frozen[k], True)
+            return x[0]
+
+        return apply

@@ -1,0 +1,101 @@
+"""Run under mpiexec by tests/test_mpi.py: the distributed classical AMG (cg-amg) on a 2D
+Poisson matrix cut into one row block per rank (slabs of the grid).
+
+Checks on every rank: each level is the Galerkin operator P^T A P of the whole matrix, P the
+ranks' interpolations side by side (assembled from every rank's own block and couplings); the
+V-cycle is symmetric; CG with it converges in at most one iteration more than with the
+one-process hierarchy. Prints "ok <rank> <iterations> <one-process iterations> <levels>"."""
+
+import sys
+
+import numpy as np
+import scipy.sparse as sp
+from mpi4py import MPI
+
+from mpsflow.parallel.multigrid import DistributedHierarchy, _Coupling
+from mpsflow.pressure.multigrid import CSR, Hierarchy
+
+comm = MPI.COMM_WORLD
+rank, size = comm.Get_rank(), comm.Get_size()
+m = 120
+second = sp.diags([-np.ones(m - 1), 2.0 * np.ones(m), -np.ones(m - 1)], [-1, 0, 1])
+a = sp.csr_matrix(sp.kron(sp.eye(m), second) + sp.kron(second, sp.eye(m))
+                  + 1e-3 * sp.eye(m * m))
+n = a.shape[0]
+offsets = np.array([r * n // size for r in range(size + 1)], dtype=np.int64)
+lo, hi = offsets[rank], offsets[rank + 1]
+rows = a[lo:hi].tocoo()
+inside = (rows.col >= lo) & (rows.col < hi)
+block = sp.csr_matrix((rows.data[inside], (rows.row[inside], rows.col[inside] - lo)),
+                      shape=(hi - lo, hi - lo))
+off = sp.csr_matrix((rows.data[~inside], (rows.row[~inside], rows.col[~inside])),
+                    shape=(hi - lo, n))
+h = DistributedHierarchy(comm, block, off)
+assert h.depth > 2, h.sizes
+
+
+def scipy_of(c: CSR, shape):
+    return sp.csr_matrix((c.data, c.indices.astype(np.int64), c.indptr.astype(np.int64)),
+                         shape=shape)
+
+
+# 1. every level below the finest is P^T A P of the whole matrix
+level = a
+for k in range(h.depth - 2):
+    p = sp.block_diag(comm.allgather(scipy_of(h.P[k], (h.sizes[k], h.sizes[k + 1]))),
+                      format="csr")
+    level = sp.csr_matrix(p.T @ level @ p)
+    starts = np.concatenate([[0], np.cumsum(comm.allgather(h.sizes[k + 1]))])
+    mine = np.zeros((h.sizes[k + 1], starts[-1]))
+    mine[:, starts[rank]:starts[rank + 1]] = scipy_of(
+        h.blocks[k + 1], (h.sizes[k + 1], h.sizes[k + 1])).toarray()
+    coupling = h.couplings[k + 1]
+    mine[np.ix_(coupling.rows, coupling.columns)] += coupling.block.toarray()
+    whole = np.vstack(comm.allgather(mine))
+    scale = np.abs(level).max()
+    assert np.abs(whole - level.toarray()).max() <= 1e-12 * scale, k
+
+# 2. the V-cycle is symmetric: u . M v = v . M u
+apply = h.preconditioner(CSR.from_scipy(block), _Coupling.from_global(comm, offsets, off))
+rng = np.random.default_rng(7)
+u, v = rng.normal(size=n), rng.normal(size=n)
+mu = apply(u[lo:hi].copy()).copy()
+mv = apply(v[lo:hi].copy()).copy()
+umv = comm.allreduce(float(u[lo:hi] @ mv))
+vmu = comm.allreduce(float(v[lo:hi] @ mu))
+assert abs(umv - vmu) <= 1e-12 * abs(umv), (umv, vmu)
+
+# 3. CG to 1e-8 with it, against the one-process hierarchy on the whole matrix
+coupling = _Coupling.from_global(comm, offsets, off)
+
+
+def product(x):
+    y = block @ x
+    ghosts = coupling.halo.fetch(x)
+    if coupling.rows.shape[0]:
+        y[coupling.rows] += coupling.block @ ghosts
+    return y
+
+
+b = np.sin(np.arange(n) * 0.37)[lo:hi].copy()
+x = np.zeros_like(b)
+r = b.copy()
+z = apply(r).copy()
+p = z.copy()
+rz = comm.allreduce(float(r @ z))
+norm_b = np.sqrt(comm.allreduce(float(b @ b)))
+iterations = 0
+while np.sqrt(comm.allreduce(float(r @ r))) > 1e-8 * norm_b and iterations < 100:
+    q = product(p)
+    alpha = rz / comm.allreduce(float(p @ q))
+    x += alpha * p
+    r -= alpha * q
+    z = apply(r).copy()
+    rz_new = comm.allreduce(float(r @ z))
+    p = z + rz_new / rz * p
+    rz = rz_new
+    iterations += 1
+_, serial = Hierarchy.build(a).solve(a, np.sin(np.arange(n) * 0.37), None, 1e-8, 100)
+assert 0 < iterations <= serial + 1, (iterations, serial)
+print(f"ok {rank} {iterations} {serial} {h.depth}")
+sys.stdout.flush()
