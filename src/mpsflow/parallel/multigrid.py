@@ -70,7 +70,6 @@ class IndexHalo:
         self.recv_displ = np.concatenate([[0], np.cumsum(self.recv_counts)[:-1]])
         self.n = needed.shape[0]
         self._send = np.empty(self.send_index.shape[0])
-        self.exchanges = 0
 
     def fetch(self, x: np.ndarray) -> np.ndarray:
         from mpi4py import MPI
@@ -79,7 +78,6 @@ class IndexHalo:
         out = np.empty(self.n)
         self.comm.Alltoallv([self._send, (self.send_counts, self.send_displ), MPI.DOUBLE],
                             [out, (self.recv_counts, self.recv_displ), MPI.DOUBLE])
-        self.exchanges += 1
         IndexHalo.bytes_sent += self._send.nbytes
         IndexHalo.fetches += 1
         return out
@@ -120,9 +118,6 @@ class _Coupling:
         ghosts = self.halo.fetch(x)
         if self.rows.shape[0]:
             b[self.rows] -= self.block @ ghosts
-
-    def exchanges(self) -> int:
-        return self.halo.exchanges
 
 
 def _owners_rows(comm, offsets, p: sp.csr_matrix, coarse_offset: int,
@@ -249,9 +244,6 @@ class DistributedHierarchy:
         # (SuperLU is deterministic: every rank gets the same factors and solutions)
         self.coarse_factors = splu(gathered.tocsc(), permc_spec="MMD_AT_PLUS_A")
         self.coarse_offsets = offsets
-
-    def exchanges(self) -> int:
-        return sum(c.exchanges() for c in self.couplings if c is not None)
 
     def preconditioner(self, block: CSR, finest: "_Coupling"):
         """z = M^-1 r, one V-cycle whose finest level smooths with today's block and
