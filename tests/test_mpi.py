@@ -282,8 +282,9 @@ def test_cli_two_ranks_dam_break_outputs_and_bit_identical_resume(tmp_path):
 def test_two_ranks_write_vtu_pieces_with_a_pvtu_index_that_equals_the_hdf5_frames(tmp_path):
     """With VTU output on 2 ranks each rank writes its own particles of a frame (a piece under
     frames/frame_<step>/) and rank 0 the frame's .pvtu, which frames.pvd lists. The pieces
-    together are the whole set, each particle once, bit for bit the frame of frames.h5; the
-    .pvtu declares each array as the pieces hold it. A resume on 1 process continues the
+    together are the whole set, each particle once, bit for bit the frame of frames.h5 (whose
+    frames are virtual datasets over the ranks' HDF5 pieces); the .pvtu declares each array
+    as the pieces hold it. A resume on 1 process continues the
     series with one-process .vtu frames, and `mpsflow plot` reads both kinds."""
     import xml.etree.ElementTree as ET
 
@@ -319,6 +320,17 @@ def test_two_ranks_write_vtu_pieces_with_a_pvtu_index_that_equals_the_hdf5_frame
         np.testing.assert_array_equal(data["velocity"][:, :2], h5["velocity"][k])
         np.testing.assert_array_equal(data["pressure_raw"], h5["pressure_raw"][k])
         np.testing.assert_array_equal(data["kind"], h5["kind"])
+    # The HDF5 frames after the first step are virtual datasets over the ranks' own pieces
+    # (frames/frame_<step>/rank_<r>.h5), so rank 0 took the whole set once only, for the
+    # checkpoint at the end.
+    for step in (10, 20):
+        with h5py.File(run / "frames" / f"frame_{step:07d}.h5") as f:
+            assert f["position"].is_virtual
+            sources = {m.file_name for m in f["position"].virtual_sources()}
+        assert sources == {f"frame_{step:07d}/rank_{r:04d}.h5" for r in range(2)}
+    import json
+
+    assert json.loads((run / "summary.json").read_text())["mpi_host_gathers"] == 1
     resumed = subprocess.run([sys.executable, "-m", "mpsflow.cli", "run", "--resume", str(run),
                               "--quiet", "--set", "time.end_time=0.03"],
                              env=ENV, capture_output=True, text=True, timeout=300)
@@ -332,6 +344,23 @@ def test_two_ranks_write_vtu_pieces_with_a_pvtu_index_that_equals_the_hdf5_frame
     with h5py.File(run / "frames.h5.away") as f:
         for k in range(4):
             np.testing.assert_array_equal(frames.read(k)[0], f["position"][k])
+
+
+def test_hdf5_frames_in_pieces_equal_gathered_frames(tmp_path):
+    """On 2 ranks the HDF5 frames after the first step are virtual datasets over the ranks'
+    pieces; forced to gather instead (the fallback for pieces with too many runs of ids),
+    the same run writes the same arrays bit for bit, and rank 0 gathers for every frame
+    (tests/mpi/frames_check.py)."""
+    done = mpirun(2, str(HERE / "frames_check.py"), str(tmp_path))
+    assert done.returncode == 0, done.stderr[-2000:]
+    import re
+
+    found = re.findall(r"ok (\d+) (\d+)", done.stdout)
+    assert found, done.stdout
+    pieces, gathered = (int(v) for v in found[0])
+    # with pieces: the end's checkpoint only; gathered: frames 10, 20 and 30 (the end's
+    # checkpoint reads the set the last frame gathered)
+    assert pieces == 1 and gathered == 3
 
 
 def test_checkpoint_of_two_ranks_resumes_on_one(tmp_path):

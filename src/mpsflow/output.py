@@ -195,11 +195,20 @@ class HDF5Writer:
     FIELDS = (("position", "f8"), ("velocity", "f8"), ("pressure_raw", "f8"), ("pressure", "f8"),
               ("number_density", "f8"), ("surface", "i1"))
 
-    def __init__(self, directory: Path):
+    def __init__(self, directory: Path, stepper=None):
         self.directory = Path(directory)
         self.path = self.directory / "frames.h5"
         self.frames: list[tuple[float, int, str]] = []
         self._static: dict | None = None
+        # Over MPI ranks (a DistributedStepper): each rank writes its own particles of a
+        # frame as a piece, and the frame file is a virtual dataset over the pieces.
+        self.stepper = stepper
+
+    @property
+    def reads_host(self) -> bool:
+        """Whether a frame reads rank 0's whole particle set (not when the ranks write
+        pieces)."""
+        return self.stepper is None or not self.stepper.pieces_ready()
 
     def open(self, sim, resume_step: int | None = None) -> None:
         (self.directory / "frames").mkdir(parents=True, exist_ok=True)
@@ -217,14 +226,24 @@ class HDF5Writer:
                 step = int(match.group(1))
                 if step > resume_step:
                     path.unlink()
+                    for piece in (path.parent / path.stem).glob("rank_*.h5"):
+                        piece.unlink()  # (the ranks' pieces of a frame past the checkpoint)
                     continue
                 with h5py.File(path, "r") as f:
                     self.frames.append((float(f.attrs["time"]), step, f"frames/{path.name}"))
             self._write_master()
 
     def frame(self, sim) -> None:
+        stem = f"frame_{sim.step_index:07d}"
+        name = f"frames/{stem}.h5"
+        if self.stepper is not None and self.stepper.pieces_ready():
+            pieces = self.stepper.write_h5_pieces(self.directory / "frames" / stem,
+                                                  self.FIELDS)
+            if pieces is not None:
+                self._write_virtual_frame(sim, name, stem, pieces)
+                return
+            self.stepper.sync_host()  # the pieces would need too many mappings: gather
         fields = frame_fields(sim.particles)
-        name = f"frames/frame_{sim.step_index:07d}.h5"
         with atomic_target(self.directory / name) as tmp, h5py.File(tmp, "w") as f:
             f.attrs["time"] = sim.time
             f.attrs["step"] = sim.step_index
@@ -233,6 +252,31 @@ class HDF5Writer:
                 f.create_dataset(field, data=data, **(
                     {"compression": "gzip", "compression_opts": 1}
                     if data.nbytes >= COMPRESS_DATASET_BYTES else {}))
+        self.frames = [fr for fr in self.frames if fr[1] != sim.step_index]
+        self.frames.append((sim.time, sim.step_index, name))
+        if len(self.frames) == 1:
+            self._write_master()
+
+    def _write_virtual_frame(self, sim, name: str, stem: str, pieces) -> None:
+        """The frame file as virtual datasets over the ranks' pieces ``stem/rank_RRRR.h5``:
+        each piece holds its rank's particles in id order, and each run of consecutive ids
+        (``runs``: piece row, first id, count) maps onto those rows of the frame."""
+        n, d = sim.particles.n, sim.particles.position.shape[1]
+        with atomic_target(self.directory / name) as tmp, h5py.File(tmp, "w") as f:
+            f.attrs["time"] = sim.time
+            f.attrs["step"] = sim.step_index
+            f.attrs["layout"] = f"virtual datasets over {stem}/rank_RRRR.h5"
+            for field, dtype in self.FIELDS:
+                shape = (n, d) if field in ("position", "velocity") else (n,)
+                layout = h5py.VirtualLayout(shape=shape, dtype=dtype)
+                for piece, runs in pieces:
+                    rows = int(runs[:, 2].sum())
+                    source = h5py.VirtualSource(f"{stem}/{piece}", field,
+                                                shape=(rows, *shape[1:]))
+                    for row, first, count in runs:
+                        layout[first:first + count] = source[row:row + count]
+                f.create_virtual_dataset(field, layout,
+                                         fillvalue=np.nan if dtype == "f8" else 0)
         self.frames = [fr for fr in self.frames if fr[1] != sim.step_index]
         self.frames.append((sim.time, sim.step_index, name))
         if len(self.frames) == 1:

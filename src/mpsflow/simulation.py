@@ -261,8 +261,9 @@ class Simulation:
             if case.output.vtu:  # over MPI ranks, one piece per rank and a .pvtu index
                 self.writers.append(VTUWriter(self.output_dir) if self.comm is None
                                     else PVTUWriter(self.output_dir, self.stepper))
-            if case.output.hdf5:
-                self.writers.append(HDF5Writer(self.output_dir))
+            if case.output.hdf5:  # over MPI ranks, a virtual dataset over the ranks' pieces
+                self.writers.append(HDF5Writer(self.output_dir,
+                                               None if self.comm is None else self.stepper))
             self.diagnostics = DiagnosticsWriter(self.output_dir)
             if not resume:
                 check_disk_space(self.output_dir, self.particles.n, len(frames), case)

@@ -21,11 +21,13 @@ After every step the ranks reduce what a step's records need: the diagnostics (c
 extreme pressures, the largest speed, the fluid outside the domain) and the instruments'
 sums and maxima (:meth:`mpsflow.instruments.Instruments.partials`: probes, gauges, wall
 forces, energies) over their own particles. Rank 0 holds the whole particle set, but takes
-the ranks' particles only when something reads it: an HDF5 frame, a checkpoint, the end, a
+the ranks' particles only when something reads it: a checkpoint, the end, a
 failed step (each rank keeps its particles from before the step), or every step where a
-callback reads the particles (``host_every_step``). The outputs, diagnostics, probes and
-checkpoints of :class:`~mpsflow.simulation.Simulation` are therefore those of a one-process
-run up to the order of summation; a checkpoint resumes on any rank count.
+callback reads the particles (``host_every_step``); the frames are written by the ranks in
+pieces (VTU pieces with a ``.pvtu`` index, HDF5 pieces under a virtual-dataset frame file).
+The outputs, diagnostics, probes and checkpoints of :class:`~mpsflow.simulation.Simulation`
+are therefore those of a one-process run up to the order of summation; a checkpoint resumes
+on any rank count.
 """
 
 from __future__ import annotations
@@ -61,6 +63,9 @@ from .multigrid import IndexHalo
 # after every step). The slabs are re-cut once a particle has moved REDECOMPOSE margins.
 HALO_MARGIN = 2.0
 REDECOMPOSE = 0.25
+# A rank's HDF5 piece of a frame maps onto the frame by runs of consecutive particle ids, one
+# virtual-dataset mapping per run and field; past this many runs the frame gathers instead.
+MAX_PIECE_RUNS = 4096
 
 # The fields rank 0 gathers when it needs the whole state (the others do not change).
 GATHERED = ("position", "velocity", "pressure", "pressure_raw", "number_density", "surface")
@@ -192,6 +197,8 @@ class DistributedStepper:
                         self.comm.Abort(1)
                 elif isinstance(order, tuple) and order[0] == "frame":
                     self._write_piece(Path(order[1]))
+                elif isinstance(order, tuple) and order[0] == "h5frame":
+                    self._write_h5_piece(Path(order[1]), order[2])
                 elif order == "sync":
                     self._gather()
                 elif order == "restore":
@@ -240,6 +247,57 @@ class DistributedStepper:
             if failed is not None:
                 raise OSError(*failed)
         return [piece for piece, _ in replies if piece is not None]
+
+    def pieces_ready(self) -> bool:
+        """Whether the ranks hold the particles (after the first step): frames can then be
+        written in pieces by the ranks; before it, rank 0 holds them all."""
+        return self._local is not None
+
+    def write_h5_pieces(self, folder: Path, fields) -> list | None:
+        """Rank 0: every rank writes its owned particles of this frame into ``folder`` as one
+        HDF5 piece (``rank_RRRR.h5``, the ``fields`` (name, dtype) pairs in id order); returns
+        (piece name, runs) per rank that holds particles, in rank order, runs being (piece
+        row, first id, count) of each run of consecutive ids. None, and nothing written,
+        when some piece has more than MAX_PIECE_RUNS runs (the frame then gathers)."""
+        self.comm.bcast(("h5frame", str(folder), tuple(fields)), root=0)
+        return self._write_h5_piece(Path(folder), fields)
+
+    def _write_h5_piece(self, folder: Path, fields) -> list | None:
+        import h5py
+        from mpi4py import MPI
+
+        from ..output import COMPRESS_DATASET_BYTES, atomic_target
+
+        n_own = self._halo.n_own
+        ids = self._local["ids"][:n_own]
+        order = np.argsort(ids, kind="stable")
+        ids = ids[order]
+        starts = np.concatenate([[0], np.flatnonzero(np.diff(ids) != 1) + 1]) if ids.size \
+            else np.zeros(0, dtype=np.int64)
+        runs = np.column_stack([starts, ids[starts],
+                                np.diff(np.concatenate([starts, [ids.size]]))]).astype(np.int64)
+        if self.comm.allreduce(int(runs.shape[0] > MAX_PIECE_RUNS), op=MPI.MAX):
+            return None
+        name, failure = f"rank_{self.rank:04d}.h5", None
+        if ids.size:
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+                with atomic_target(folder / name) as tmp, h5py.File(tmp, "w") as f:
+                    for field, dtype in fields:
+                        data = self._local[field][:n_own][order].astype(dtype)
+                        f.create_dataset(field, data=data, **(
+                            {"compression": "gzip", "compression_opts": 1}
+                            if data.nbytes >= COMPRESS_DATASET_BYTES else {}))
+            except Exception as err:  # reported to rank 0, which raises it: none waits
+                failure = (getattr(err, "errno", None),
+                           getattr(err, "strerror", None) or str(err), str(folder / name))
+        replies = self.comm.gather((name if ids.size else None, runs, failure), root=0)
+        if self.rank != 0:
+            return []
+        for _, _, failed in replies:
+            if failed is not None:
+                raise OSError(*failed)
+        return [(piece, piece_runs) for piece, piece_runs, _ in replies if piece is not None]
 
     # ------------------------------------------------------------- distribution
     def _scatter(self) -> dict:

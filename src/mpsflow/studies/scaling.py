@@ -16,8 +16,9 @@ ranks of n = N/P particles each, one core per rank:
 * latency: the exchanges of a step measured here, each to the 26 neighbours of a cube, plus
   per CG iteration (the iterations measured here, assumed not to grow with P) 3 reductions of
   log2(P) latencies and one exchange;
-* rank 0's gather of the whole set over one link, which a run takes for each HDF5 frame and
-  checkpoint (the diagnostics and instruments are reduced across the ranks every step), and
+* rank 0's gather of the whole set over one link, which a run takes for each checkpoint (the
+  diagnostics and instruments are reduced across the ranks every step, and the frames are
+  written in per-rank pieces), and
   the memory of the whole set, which rank 0 holds (every rank builds the whole case at set-up
   today).
 """
@@ -121,7 +122,7 @@ def model_table(rows: list[dict]) -> str:
                      f"{r['rank0_gb']:.0f}"])
     return md_table(["nodes", "ranks", "particles per rank", "ghosts per rank",
                      "compute [s]", "halo [s]", "latency [s]", "step [s]",
-                     "rank-0 gather per frame [s]", "rank-0 memory [GB]"], body).strip("\n")
+                     "rank-0 gather per checkpoint [s]", "rank-0 memory [GB]"], body).strip("\n")
 
 
 def one_thread_3d_cost(root: Path) -> float:
