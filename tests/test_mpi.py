@@ -279,6 +279,28 @@ def test_cli_two_ranks_dam_break_outputs_and_bit_identical_resume(tmp_path):
     assert again.returncode == 0 and "nothing changed" in again.stdout
 
 
+def test_resume_with_cg_amg_levels_is_bit_identical(tmp_path):
+    """The gate case with `consistent` on 2 ranks (2,900 PPE rows: cg-amg coarsens on the
+    ranks) stopped at 0.027 s and resumed to 0.06 s ends bit for bit where the straight run
+    ends: the resumed run rebuilds the same distributed hierarchy from the checkpoint."""
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    common = ["--quiet", "--preset", "consistent", "--set", "output.figures=false"]
+    done = mpsflow(2, "run", "dam-break-gate", "--out", str(straight), *common,
+                   "--set", "time.end_time=0.06")
+    assert done.returncode == 0, done.stderr[-2000:]
+    first = mpsflow(2, "run", "dam-break-gate", "--out", str(split), *common,
+                    "--set", "time.end_time=0.027")
+    assert first.returncode == 0, first.stderr[-2000:]
+    second = mpsflow(2, "run", "--resume", str(split), "--quiet", "--set",
+                     "time.end_time=0.06")
+    assert second.returncode == 0, second.stderr[-2000:]
+    with h5py.File(straight / "checkpoint.h5") as a, h5py.File(split / "checkpoint.h5") as b:
+        assert int(a.attrs["step"]) == int(b.attrs["step"]) == 150
+        for field in ("position", "velocity", "pressure_raw", "surface"):
+            assert np.array_equal(a[f"particles/{field}"][()], b[f"particles/{field}"][()]), \
+                field
+
+
 def test_two_ranks_write_vtu_pieces_with_a_pvtu_index_that_equals_the_hdf5_frames(tmp_path):
     """With VTU output on 2 ranks each rank writes its own particles of a frame (a piece under
     frames/frame_<step>/) and rank 0 the frame's .pvtu, which frames.pvd lists. The pieces
