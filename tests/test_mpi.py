@@ -76,15 +76,17 @@ def test_paths_to_the_surface_that_cross_the_cuts_again_and_again(ranks):
 def test_distributed_amg_is_the_galerkin_hierarchy_and_converges_as_one_process(ranks):
     """cg-amg's hierarchy on a 2D Poisson matrix cut into row slabs: every level is P^T A P of
     the whole matrix, the V-cycle is symmetric, and CG needs at most one iteration more than
-    with the one-process hierarchy (measured: 8 and 8). Coarsening each block on its own,
-    without keeping the rows at the cuts coarse, took 20 (tests/mpi/amg_check.py)."""
+    with the one-process hierarchy (measured: 8 and 8; 8 too with the coarsest level solved by
+    a V-cycle, as past COARSE_DIRECT_ROWS rows). Coarsening each block on its own, without
+    keeping the rows at the cuts coarse, took 20 (tests/mpi/amg_check.py)."""
     done = mpirun(ranks, str(HERE / "amg_check.py"))
     assert done.returncode == 0, done.stderr[-2000:]
     import re
 
-    found = re.findall(r"ok (\d+) (\d+) (\d+) (\d+)", done.stdout)
+    found = re.findall(r"ok (\d+) (\d+) (\d+) (\d+) (\d+)", done.stdout)
     assert sorted(int(f[0]) for f in found) == list(range(ranks))
-    assert all(int(f[1]) <= int(f[2]) + 1 and int(f[3]) > 2 for f in found)
+    assert all(int(f[1]) <= int(f[2]) + 1 and int(f[3]) > 2 and int(f[4]) <= int(f[2]) + 2
+               for f in found)
 
 
 def _serial_run(name: str, steps: int, preset: str | None, overrides: dict) -> Simulation:

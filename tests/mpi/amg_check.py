@@ -4,7 +4,8 @@ Poisson matrix cut into one row block per rank (slabs of the grid).
 Checks on every rank: each level is the Galerkin operator P^T A P of the whole matrix, P the
 ranks' interpolations side by side (assembled from every rank's own block and couplings); the
 V-cycle is symmetric; CG with it converges in at most one iteration more than with the
-one-process hierarchy. Prints "ok <rank> <iterations> <one-process iterations> <levels>"."""
+one-process hierarchy (two with the coarsest level solved by a V-cycle). Prints "ok <rank>
+<iterations> <one-process iterations> <levels> <iterations with a coarsest V-cycle>"."""
 
 import sys
 
@@ -12,6 +13,7 @@ import numpy as np
 import scipy.sparse as sp
 from mpi4py import MPI
 
+from mpsflow.parallel import multigrid
 from mpsflow.parallel.multigrid import DistributedHierarchy, _Coupling
 from mpsflow.pressure.multigrid import CSR, Hierarchy
 
@@ -55,17 +57,6 @@ for k in range(h.depth - 2):
     scale = np.abs(level).max()
     assert np.abs(whole - level.toarray()).max() <= 1e-12 * scale, k
 
-# 2. the V-cycle is symmetric: u . M v = v . M u
-apply = h.preconditioner(CSR.from_scipy(block), _Coupling.from_global(comm, offsets, off))
-rng = np.random.default_rng(7)
-u, v = rng.normal(size=n), rng.normal(size=n)
-mu = apply(u[lo:hi].copy()).copy()
-mv = apply(v[lo:hi].copy()).copy()
-umv = comm.allreduce(float(u[lo:hi] @ mv))
-vmu = comm.allreduce(float(v[lo:hi] @ mu))
-assert abs(umv - vmu) <= 1e-12 * abs(umv), (umv, vmu)
-
-# 3. CG to 1e-8 with it, against the one-process hierarchy on the whole matrix
 coupling = _Coupling.from_global(comm, offsets, off)
 
 
@@ -77,25 +68,52 @@ def product(x):
     return y
 
 
-b = np.sin(np.arange(n) * 0.37)[lo:hi].copy()
-x = np.zeros_like(b)
-r = b.copy()
-z = apply(r).copy()
-p = z.copy()
-rz = comm.allreduce(float(r @ z))
-norm_b = np.sqrt(comm.allreduce(float(b @ b)))
-iterations = 0
-while np.sqrt(comm.allreduce(float(r @ r))) > 1e-8 * norm_b and iterations < 100:
-    q = product(p)
-    alpha = rz / comm.allreduce(float(p @ q))
-    x += alpha * p
-    r -= alpha * q
+def cg_iterations(apply) -> int:
+    b = np.sin(np.arange(n) * 0.37)[lo:hi].copy()
+    x = np.zeros_like(b)
+    r = b.copy()
     z = apply(r).copy()
-    rz_new = comm.allreduce(float(r @ z))
-    p = z + rz_new / rz * p
-    rz = rz_new
-    iterations += 1
+    p = z.copy()
+    rz = comm.allreduce(float(r @ z))
+    norm_b = np.sqrt(comm.allreduce(float(b @ b)))
+    iterations = 0
+    while np.sqrt(comm.allreduce(float(r @ r))) > 1e-8 * norm_b and iterations < 100:
+        q = product(p)
+        alpha = rz / comm.allreduce(float(p @ q))
+        x += alpha * p
+        r -= alpha * q
+        z = apply(r).copy()
+        rz_new = comm.allreduce(float(r @ z))
+        p = z + rz_new / rz * p
+        rz = rz_new
+        iterations += 1
+    return iterations
+
+
+def symmetric(apply) -> bool:
+    rng = np.random.default_rng(7)
+    u, v = rng.normal(size=n), rng.normal(size=n)
+    mu = apply(u[lo:hi].copy()).copy()
+    mv = apply(v[lo:hi].copy()).copy()
+    umv = comm.allreduce(float(u[lo:hi] @ mv))
+    vmu = comm.allreduce(float(v[lo:hi] @ mu))
+    return abs(umv - vmu) <= 1e-12 * abs(umv)
+
+
+# 2. the V-cycle is symmetric (u . M v = v . M u), and 3. CG to 1e-8 with it needs at most one
+# iteration more than with the one-process hierarchy on the whole matrix; also with the
+# coarsest level solved by a V-cycle instead of its factors (as above COARSE_DIRECT_ROWS), at
+# most two more.
+apply = h.preconditioner(CSR.from_scipy(block), coupling)
+assert symmetric(apply)
+iterations = cg_iterations(apply)
 _, serial = Hierarchy.build(a).solve(a, np.sin(np.arange(n) * 0.37), None, 1e-8, 100)
 assert 0 < iterations <= serial + 1, (iterations, serial)
-print(f"ok {rank} {iterations} {serial} {h.depth}")
+multigrid.COARSE_DIRECT_ROWS = 0
+inexact = DistributedHierarchy(comm, block, off).preconditioner(CSR.from_scipy(block),
+                                                                coupling)
+assert symmetric(inexact)
+with_cycle = cg_iterations(inexact)
+assert 0 < with_cycle <= serial + 2, (with_cycle, serial)
+print(f"ok {rank} {iterations} {serial} {h.depth} {with_cycle}")
 sys.stdout.flush()

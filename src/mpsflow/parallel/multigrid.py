@@ -13,7 +13,8 @@ the whole matrix, as on one process.
 The rows at the cuts do not coarsen, so the levels stop shrinking once they are most of a
 level (or at ``COARSEST_ROWS`` rows over all ranks); that coarsest level of all ranks is then
 gathered onto every rank as one sparse matrix, which each rank factors (SuperLU) and solves
-alike (agglomeration, as hypre and GAMG gather their coarse levels onto fewer processes).
+alike (agglomeration, as hypre and GAMG gather their coarse levels onto fewer processes;
+above ``COARSE_DIRECT_ROWS`` rows, one V-cycle of the one-process hierarchy built on it).
 
 The cycle is the one-process V(1,1) cycle, with Gauss-Seidel hybrid across the ranks as it is
 across the threads' row blocks on one process: each rank sweeps its rows with the other
@@ -33,7 +34,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from ..pressure.multigrid import (CSR, _diagonal, _forward_sweep_from_zero,
+from ..pressure.multigrid import (CSR, Hierarchy, _diagonal, _forward_sweep_from_zero,
                                   _hybrid_gauss_seidel, _matvec, _residual)
 
 # Coarsening stops when the levels hold this many rows over all ranks, when a level keeps
@@ -42,6 +43,7 @@ from ..pressure.multigrid import (CSR, _diagonal, _forward_sweep_from_zero,
 COARSEST_ROWS = 512
 STALLED = 0.75
 MAX_LEVELS = 12
+COARSE_DIRECT_ROWS = 50_000  # the gathered coarsest level is factored up to this size
 THETA = 0.25  # classical strength threshold, as on one process
 
 
@@ -180,7 +182,7 @@ def _uint_csr(m: sp.csr_matrix) -> CSR:
 class DistributedHierarchy:
     """One rank's part of the hierarchy (see the module's notes): per level its own block
     (CSR and diagonal), its couplings across the cuts, P and R = P^T of its rows; and the
-    gathered coarsest level's sparse LU factors."""
+    gathered coarsest level's solver."""
 
     def __init__(self, comm, block: sp.csr_matrix, off: sp.csr_matrix):
         self.comm = comm
@@ -239,10 +241,16 @@ class DistributedHierarchy:
                                  shape=(total, total))
         gathered.sum_duplicates()
         gathered.sort_indices()
-        from scipy.sparse.linalg import splu
+        # Factored (SuperLU is deterministic: every rank gets the same factors and solutions)
+        # up to COARSE_DIRECT_ROWS rows; a larger one (many cuts) is solved by one V-cycle of
+        # the one-process hierarchy built on it (an inexact coarse solve, still symmetric).
+        if total <= COARSE_DIRECT_ROWS:
+            from scipy.sparse.linalg import splu
 
-        # (SuperLU is deterministic: every rank gets the same factors and solutions)
-        self.coarse_factors = splu(gathered.tocsc(), permc_spec="MMD_AT_PLUS_A")
+            self.coarse_solve = splu(gathered.tocsc(), permc_spec="MMD_AT_PLUS_A").solve
+        else:
+            coarse_matrix = CSR.from_scipy(gathered)
+            self.coarse_solve = Hierarchy.build(gathered).preconditioner(coarse_matrix)
         self.coarse_offsets = offsets
 
     def preconditioner(self, block: CSR, finest: "_Coupling"):
@@ -264,7 +272,7 @@ class DistributedHierarchy:
         coarse = self.coarse_offsets
         counts = np.diff(coarse)
         gathered = np.empty(int(coarse[-1]))
-        coarse_solve = self.coarse_factors.solve
+        coarse_solve = self.coarse_solve
         frozen = [np.empty(m) for m in sizes[:-1]]
         rhs = [np.empty(m) for m in sizes[:-1]]
         b = [None] + [np.empty(m) for m in sizes[1:]]
