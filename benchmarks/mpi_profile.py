@@ -11,7 +11,8 @@ connectivity flood fill, the local PPE assembly, the split of the owned rows
 (``DistributedSystem``), the PETSc matrix, the whole PPE solve, its products with the matrix
 and (``cg-amg``) its V-cycles, their exchanges of ghost rows and the hierarchy's set-up, the records' reductions and rank 0's
 gathers. Pieces nest (the refreshes are inside the others), so they do not add up to
-the step.
+the step. With ``cg-amg`` it also prints the hierarchy's rows per rank and level and the
+size of the gathered coarsest level.
 """
 
 from __future__ import annotations
@@ -96,6 +97,10 @@ steps = int(sys.argv[3])
 wall = time.perf_counter() - spent.pop("_start")
 report = {k: 1000 * v / steps for k, v in spent.items()}
 report["step"] = 1000 * wall / steps
+hierarchy = getattr(sim.stepper.solver, "hierarchy", None)
+if hasattr(hierarchy, "coarse_offsets"):  # cg-amg: this rank's rows per level, and the
+    report["_levels"] = [int(v) for v in hierarchy.sizes]  # gathered coarsest level's
+    report["_coarsest"] = int(hierarchy.coarse_offsets[-1])
 rows = MPI.COMM_WORLD.gather(report, root=0)
 if MPI.COMM_WORLD.Get_rank() == 0:
     print(json.dumps(rows))
@@ -125,6 +130,10 @@ def main() -> None:
     if done.returncode != 0:
         sys.exit(f"mpi_profile: the run failed: {done.stderr.strip()[-2000:]}")
     rows = json.loads(done.stdout.strip().splitlines()[-1])
+    levels = [r.pop("_levels", None) for r in rows]
+    coarsest = rows[0].pop("_coarsest", None)
+    for r in rows[1:]:
+        r.pop("_coarsest", None)
     pieces = ["step"] + sorted({k for r in rows for k in r} - {"step"})
     print(f"Size `{args.size}` on {args.ranks} ranks, `{args.method}`: ms per timed step "
           f"({args.steps} after {args.warmup} warm-up steps).\n")
@@ -132,6 +141,11 @@ def main() -> None:
     print("|---|" + "---|" * len(rows))
     for piece in pieces:
         print(f"| {piece} | " + " | ".join(f"{r.get(piece, 0.0):.1f}" for r in rows) + " |")
+    if coarsest is not None:
+        print("\ncg-amg's levels, rows per rank: "
+              + "; ".join(f"rank {k}: {', '.join(f'{v:,}' for v in lv)}"
+                          for k, lv in enumerate(levels))
+              + f"; the gathered coarsest level: {coarsest:,} rows")
 
 
 if __name__ == "__main__":
