@@ -78,15 +78,17 @@ def test_distributed_amg_is_the_galerkin_hierarchy_and_converges_as_one_process(
     the whole matrix, the V-cycle is symmetric, and CG needs at most one iteration more than
     with the one-process hierarchy (measured: 8 and 8; 8 too with the coarsest level solved by
     a V-cycle, as past COARSE_DIRECT_ROWS rows). Coarsening each block on its own, without
-    keeping the rows at the cuts coarse, took 20 (tests/mpi/amg_check.py)."""
+    keeping the rows at the cuts coarse, takes 20 on 2 ranks and 23 on 3
+    (tests/mpi/amg_check.py)."""
     done = mpirun(ranks, str(HERE / "amg_check.py"))
     assert done.returncode == 0, done.stderr[-2000:]
     import re
 
-    found = re.findall(r"ok (\d+) (\d+) (\d+) (\d+) (\d+)", done.stdout)
+    found = re.findall(r"ok (\d+) (\d+) (\d+) (\d+) (\d+) (\d+)", done.stdout)
     assert sorted(int(f[0]) for f in found) == list(range(ranks))
     assert all(int(f[1]) <= int(f[2]) + 1 and int(f[3]) > 2 and int(f[4]) <= int(f[2]) + 2
                for f in found)
+    assert all(int(f[5]) > int(f[2]) + 4 for f in found)  # without the rule (20, 23)
 
 
 def _serial_run(name: str, steps: int, preset: str | None, overrides: dict) -> Simulation:

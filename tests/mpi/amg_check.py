@@ -4,8 +4,9 @@ Poisson matrix cut into one row block per rank (slabs of the grid).
 Checks on every rank: each level is the Galerkin operator P^T A P of the whole matrix, P the
 ranks' interpolations side by side (assembled from every rank's own block and couplings); the
 V-cycle is symmetric; CG with it converges in at most one iteration more than with the
-one-process hierarchy (two with the coarsest level solved by a V-cycle). Prints "ok <rank>
-<iterations> <one-process iterations> <levels> <iterations with a coarsest V-cycle>"."""
+one-process hierarchy (two with the coarsest level solved by a V-cycle), and more without
+keeping the rows at the cuts coarse. Prints "ok <rank> <iterations> <one-process iterations>
+<levels> <iterations with a coarsest V-cycle> <iterations without the rule>"."""
 
 import sys
 
@@ -115,5 +116,11 @@ inexact = DistributedHierarchy(comm, block, off).preconditioner(CSR.from_scipy(b
 assert symmetric(inexact)
 with_cycle = cg_iterations(inexact)
 assert 0 < with_cycle <= serial + 2, (with_cycle, serial)
-print(f"ok {rank} {iterations} {serial} {h.depth} {with_cycle}")
+multigrid.COARSE_DIRECT_ROWS = 50_000
+# 4. without keeping the rows at the cuts coarse, the iterations grow (the rule matters)
+multigrid.KEEP_CUT_ROWS_COARSE = False
+without_rule = cg_iterations(DistributedHierarchy(comm, block, off).preconditioner(
+    CSR.from_scipy(block), coupling))
+multigrid.KEEP_CUT_ROWS_COARSE = True
+print(f"ok {rank} {iterations} {serial} {h.depth} {with_cycle} {without_rule}")
 sys.stdout.flush()

@@ -44,6 +44,9 @@ COARSEST_ROWS = 512
 STALLED = 0.75
 MAX_LEVELS = 12
 COARSE_DIRECT_ROWS = 50_000  # the gathered coarsest level is factored up to this size
+# The rule that keeps cg-amg as good as one process's hierarchy (see _interpolation); False
+# only to measure what it does (tests/mpi/amg_check.py).
+KEEP_CUT_ROWS_COARSE = True
 THETA = 0.25  # classical strength threshold, as on one process
 
 
@@ -148,9 +151,10 @@ def _interpolation(a: sp.csr_matrix, cut_rows: np.ndarray) -> sp.csr_matrix | No
     across a cut kept coarse. P is then block diagonal over the ranks and no fine point needs
     a value from another rank. Coarsening each block on its own instead, the fine points on
     either side of a cut are interpolated as if the cut were a Dirichlet boundary, the coarse
-    levels miss the smooth errors across it, and the iterations grow with the size (300 x 300
-    Poisson matrix split in 2: 27 CG iterations against 8 on one process; with the rows at
-    the cut kept coarse, 8). None when the splitting leaves no coarse or no fine point."""
+    levels miss the smooth errors across it, and the iterations grow with the size (a
+    120 x 120 Poisson matrix in 2 and 3 slabs: 20 and 23 CG iterations against 8 on one
+    process; with the rows at the cut kept coarse, 8; tests/mpi/amg_check.py). None when the splitting
+    leaves no coarse or no fine point."""
     from pyamg.classical import split
     from pyamg.strength import classical_strength_of_connection
 
@@ -160,7 +164,8 @@ def _interpolation(a: sp.csr_matrix, cut_rows: np.ndarray) -> sp.csr_matrix | No
     a.sort_indices()
     strength = classical_strength_of_connection(a, theta=THETA)
     splitting = split.RS(strength)
-    splitting[cut_rows] = 1
+    if KEEP_CUT_ROWS_COARSE:
+        splitting[cut_rows] = 1
     coarse_points = int(splitting.sum())
     if coarse_points in (0, len(splitting)):
         return None
