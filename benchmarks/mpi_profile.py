@@ -23,8 +23,8 @@ import os
 import subprocess
 import sys
 
-from mpsflow.parallel import find_launcher, launcher_options
-from mpsflow.studies.bench import case_overrides
+from mpsflow.parallel import launcher_options
+from mpsflow.studies.bench import mpi_benchmark_setup
 
 WORKER = r"""
 import collections, json, sys, time
@@ -117,11 +117,7 @@ def main() -> None:
     ap.add_argument("--mpiexec", default=None)
     ap.add_argument("--python", default=sys.executable)
     args = ap.parse_args()
-    mpiexec = find_launcher(args.python, args.mpiexec)
-    if mpiexec is None:
-        sys.exit("mpi_profile: no mpiexec found (pip install \"mpsflow[mpi]\")")
-    name, overrides = case_overrides(args.size)
-    overrides["solver.mpi_method"] = args.method
+    mpiexec, name, overrides = mpi_benchmark_setup(args, "mpi_profile")
     env = dict(os.environ, MPSFLOW_THREADS="1", NUMBA_NUM_THREADS="1", OMP_NUM_THREADS="1")
     done = subprocess.run([mpiexec, *launcher_options(mpiexec), "-n", str(args.ranks),
                            args.python, "-c", WORKER, json.dumps([name, overrides]),

@@ -24,8 +24,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from mpsflow.parallel import find_launcher, launcher_options
-from mpsflow.studies.bench import case_overrides
+from mpsflow.parallel import launcher_options
+from mpsflow.studies.bench import mpi_benchmark_setup
 
 WORKER = r"""
 import json, sys
@@ -71,11 +71,7 @@ def main() -> None:
     ap.add_argument("--python", default=sys.executable)
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
-    mpiexec = find_launcher(args.python, args.mpiexec)
-    if mpiexec is None:
-        sys.exit("mpi_scaling: no mpiexec found (pip install \"mpsflow[mpi]\")")
-    name, overrides = case_overrides(args.size)
-    overrides["solver.mpi_method"] = args.method
+    mpiexec, name, overrides = mpi_benchmark_setup(args, "mpi_scaling")
     env = dict(os.environ, MPSFLOW_THREADS="1", NUMBA_NUM_THREADS="1")
     rows = []
     for ranks in [int(r) for r in args.ranks.split(",")]:

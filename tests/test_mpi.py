@@ -247,6 +247,15 @@ def test_a_failed_step_on_two_ranks_checkpoints_the_state_before_it(tmp_path):
     assert np.abs(runs[1][1] - runs[2][1]).max() < 1e-9 * l0
 
 
+def _same_checkpoints(one: Path, other: Path, step: int) -> None:
+    """Both runs' checkpoints are at ``step`` with the same particles, bit for bit."""
+    with h5py.File(one / "checkpoint.h5") as a, h5py.File(other / "checkpoint.h5") as b:
+        assert int(a.attrs["step"]) == int(b.attrs["step"]) == step
+        for field in ("position", "velocity", "pressure_raw", "surface"):
+            assert np.array_equal(a[f"particles/{field}"][()], b[f"particles/{field}"][()]), \
+                field
+
+
 def test_cli_two_ranks_dam_break_outputs_and_bit_identical_resume(tmp_path):
     """`mpiexec -n 2 mpsflow run dam-break` writes the outputs of a one-process run, its
     summary says 2 ranks, and stopping at 0.045 s then resuming to 0.1 s ends bit for bit
@@ -272,11 +281,7 @@ def test_cli_two_ranks_dam_break_outputs_and_bit_identical_resume(tmp_path):
     second = mpsflow(2, "run", "--resume", str(split), "--quiet",
                      "--set", "time.end_time=0.1")
     assert second.returncode == 0, second.stderr[-2000:]
-    with h5py.File(straight / "checkpoint.h5") as a, h5py.File(split / "checkpoint.h5") as b:
-        assert int(a.attrs["step"]) == int(b.attrs["step"]) == 100
-        for field in ("position", "velocity", "pressure_raw", "surface"):
-            assert np.array_equal(a[f"particles/{field}"][()], b[f"particles/{field}"][()]), \
-                field
+    _same_checkpoints(straight, split, 100)
     # The checkpoint of 2 ranks resumes on 1: a finished run is left as it is.
     again = subprocess.run([sys.executable, "-m", "mpsflow.cli", "run", "--resume", str(split)],
                            env=ENV, capture_output=True, text=True, timeout=300)
@@ -298,11 +303,7 @@ def test_resume_with_cg_amg_levels_is_bit_identical(tmp_path):
     second = mpsflow(2, "run", "--resume", str(split), "--quiet", "--set",
                      "time.end_time=0.06")
     assert second.returncode == 0, second.stderr[-2000:]
-    with h5py.File(straight / "checkpoint.h5") as a, h5py.File(split / "checkpoint.h5") as b:
-        assert int(a.attrs["step"]) == int(b.attrs["step"]) == 150
-        for field in ("position", "velocity", "pressure_raw", "surface"):
-            assert np.array_equal(a[f"particles/{field}"][()], b[f"particles/{field}"][()]), \
-                field
+    _same_checkpoints(straight, split, 150)
 
 
 def test_two_ranks_write_vtu_pieces_with_a_pvtu_index_that_equals_the_hdf5_frames(tmp_path):

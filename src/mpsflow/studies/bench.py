@@ -74,6 +74,21 @@ def case_overrides(size: str) -> tuple[str, dict]:
                   "scheme.compressibility": BENCH_COMPRESSIBILITY}
 
 
+def mpi_benchmark_setup(args, tool: str) -> tuple[str, str, dict]:
+    """(launcher, case name, overrides) of an MPI benchmark's command line (``--python``,
+    ``--mpiexec``, ``--size``, ``--method``): benchmarks/mpi_scaling.py, mpi_profile.py."""
+    import sys
+
+    from ..parallel import find_launcher
+
+    mpiexec = find_launcher(args.python, args.mpiexec)
+    if mpiexec is None:
+        sys.exit(f"{tool}: no mpiexec found (pip install \"mpsflow[mpi]\")")
+    name, overrides = case_overrides(args.size)
+    overrides["solver.mpi_method"] = args.method
+    return mpiexec, name, overrides
+
+
 def captured_ppe(size: str, steps: int = 3):
     """(case, PPE system, right-hand side) of benchmark ``size`` after ``steps`` steps: the
     system its last step assembles, and b = A p from the run's raw pressure, so that a solve
