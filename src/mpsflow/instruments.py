@@ -291,9 +291,9 @@ class Instruments:
                 and st._counting):  # the GPU step's totals, reduced on the device
             n_fluid, front, u2, height, g_dot_r = st.fluid_totals()
             # (device runs with probes, gauges or forces copy to the host every step)
-            sums = np.array([n_fluid, u2, height] + ([g_dot_r] if self.gravity_tilted else []))
-            maxima = np.array([front if np.isfinite(front) else -np.inf])
-            return self._finish(sim, sums, maxima, dotted=True)
+            sums = [float(n_fluid), u2, height] + ([g_dot_r] if self.gravity_tilted else [])
+            return self._finish(sim, sums, [front if np.isfinite(front) else -np.inf],
+                                dotted=True)
         else:
             counted = getattr(st, "fluid_counts", None)  # counted by the MPI ranks or GPU
             if counted is not None and st.fluid_counts_step == sim.step_index:
@@ -309,32 +309,35 @@ class Instruments:
         return self._finish(sim, sums, maxima)
 
     def partials(self, pos, vel, kind, pressure, pressure_raw, counts, moving, time,
-                 force_masks) -> tuple[np.ndarray, np.ndarray]:
+                 force_masks) -> tuple[list[float], list[float]]:
         """The sums and the maxima a row is made of, over the particles given (a rank's own
         particles, or all): the sums add and the maxima take the largest across disjoint
         sets. Sums: fluid count, sum |u|^2, sum of heights, sum of the fluid's positions
         (where gravity is tilted), then per probe its per-point :func:`face_probe_sums`, then
         per wall force its sum of pressures (``force_masks``: each force's wall particles
         among those given). Maxima: the clean front (-inf for none), then each gauge's
-        highest counted particle."""
+        highest counted particle. Plain lists of floats: a step of a small case spends
+        microseconds here, and NumPy arrays cost more to make than the sums."""
         n_fluid, front, u2, height = fluid_totals(pos, vel, kind, counts,
                                                   self.cfg.min_neighbours)
-        sums = [np.array([n_fluid, u2, height], dtype=float)]
+        sums = [float(n_fluid), u2, height]
         if self.gravity_tilted:
-            sums.append(pos[kind == FLUID].sum(axis=0))
-        maxima = [front if np.isfinite(front) else -np.inf]
+            sums.extend(pos[kind == FLUID].sum(axis=0).tolist())
+        maxima = [front if math.isfinite(front) else -np.inf]
         for probe in self.cfg.pressure_probes:
             points = self._probe_points(probe, moving, time)
             field = pressure_raw if probe.field == "raw" else pressure
-            sums.extend(face_probe_sums(pos, kind, field, points, probe.radius * self.l0,
-                                        self.l0))
+            for part in face_probe_sums(pos, kind, field, points, probe.radius * self.l0,
+                                        self.l0):
+                sums.extend(part.tolist())
         for gauge in self.cfg.height_gauges:
             x, y, use_y = self._gauge_foot(gauge, moving, time)
-            maxima.append(column_height(pos, kind, counts, x, gauge_half_width(self.l0, use_y),
-                                        self.cfg.min_neighbours, y, use_y))
+            maxima.append(float(column_height(pos, kind, counts, x,
+                                              gauge_half_width(self.l0, use_y),
+                                              self.cfg.min_neighbours, y, use_y)))
         for mask in force_masks:
-            sums.append(np.array([pressure[mask].sum()]))
-        return np.concatenate(sums), np.array(maxima, dtype=float)
+            sums.append(float(pressure[mask].sum()))
+        return sums, maxima
 
     def _probe_points(self, probe, moving, time) -> np.ndarray:
         """The probe's point, or its face's quadrature points, where its body has taken it."""
@@ -358,8 +361,7 @@ class Instruments:
             x, y = float(foot[0]), float(foot[1]) if self.dim == 3 else 0.0
         return x, y, use_y
 
-    def _finish(self, sim, sums: np.ndarray, maxima: np.ndarray,
-                dotted: bool = False) -> dict[str, float]:
+    def _finish(self, sim, sums, maxima, dotted: bool = False) -> dict[str, float]:
         """The row from :meth:`partials`' totals (``dotted``: the tilted-gravity entry is
         already sum g.r, as the GPU step reduces it)."""
         rho = self.case.physics.density
@@ -372,23 +374,24 @@ class Instruments:
                 potential = -mass * float(sums[at])
                 at += 1
             else:
-                potential = -mass * float(sums[at:at + self.dim] @ self.gravity)
+                potential = -mass * float(np.asarray(sums[at:at + self.dim]) @ self.gravity)
                 at += self.dim
-        front = float(maxima[0]) if np.isfinite(maxima[0]) else np.nan
+        front = float(maxima[0]) if math.isfinite(maxima[0]) else np.nan
         row = {"time": sim.time, "step": sim.step_index, "front_x_clean": front,
                "n_fluid": n_fluid, "volume": float(n_fluid * self.l0 ** self.dim),
                "kinetic_energy": float(0.5 * mass * u2),
                "potential_energy": float(potential)}
         for probe in self.cfg.pressure_probes:
             k = self._probe_sizes[probe.name]
-            parts = [sums[at + m * k: at + (m + 1) * k] for m in range(4)]
+            parts = [np.array(sums[at + m * k: at + (m + 1) * k], dtype=float)
+                     for m in range(4)]
             at += 4 * k
-            fv, wv = face_probe_reading(*(np.ascontiguousarray(a) for a in parts))
+            fv, wv = face_probe_reading(*parts)
             row[f"{probe.name}_fluid"] = fv
             row[f"{probe.name}_wall"] = wv
         for g, gauge in enumerate(self.cfg.height_gauges):
             top = maxima[1 + g]
-            row[gauge.name] = top + 0.5 * self.l0 if np.isfinite(top) else 0.0
+            row[gauge.name] = top + 0.5 * self.l0 if math.isfinite(top) else 0.0
         for spec in self.cfg.wall_forces:
             row[spec.name] = float(self.l0 ** (self.dim - 1) * sums[at])
             at += 1

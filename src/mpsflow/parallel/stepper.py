@@ -818,8 +818,8 @@ class DistributedStepper:
             partial_sums, partial_maxima = readings.partials(
                 pos, vel, kind, local["pressure"][:n_own], raw, local["fluid_count"][:n_own],
                 self.moving, self.time, [mask[slots] for mask in readings.force_masks])
-            sums.append(partial_sums)
-            maxima.append(partial_maxima)
+            sums.append(np.asarray(partial_sums, dtype=float))
+            maxima.append(np.asarray(partial_maxima, dtype=float))
         sums, maxima = np.concatenate(sums), np.concatenate(maxima)
         total_sums = np.empty_like(sums) if self.rank == 0 else None
         total_maxima = np.empty_like(maxima) if self.rank == 0 else None
