@@ -108,7 +108,7 @@ class DistributedSystem:
     def __init__(self, comm, halo, system, space: SplitSpace | None = None):
         from mpi4py import MPI
 
-        self.comm, self.halo = comm, halo
+        self.comm = comm
         particle = system.particle.astype(np.int64)
         n_local = halo.n_local
         self.n_rows = int(np.searchsorted(particle, halo.n_own))  # owned rows: a prefix
@@ -119,7 +119,6 @@ class DistributedSystem:
         global_row = np.full(n_local, -1, dtype=np.int64)
         global_row[self.row_particle] = self.offset + np.arange(self.n_rows)
         halo.refresh(global_row)
-        self.global_row = global_row
         csr = system.csr
         n = self.n_rows
         space = space or SplitSpace()
@@ -148,8 +147,9 @@ class DistributedSystem:
         """Every rank's first global row, and the total (size + 1 values; collective the
         first time)."""
         if self._row_offsets is None:
-            self._row_offsets = np.concatenate(
-                [[0], np.cumsum(self.comm.allgather(self.n_rows))]).astype(np.int64)
+            from .multigrid import _offsets
+
+            self._row_offsets = _offsets(self.comm, self.n_rows)
         return self._row_offsets
 
     def off_matrix(self) -> sp.csr_matrix:

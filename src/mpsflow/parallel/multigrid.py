@@ -179,11 +179,6 @@ def _any(comm, flag: bool) -> bool:
     return bool(comm.allreduce(int(flag), op=MPI.MAX))
 
 
-def _uint_csr(m: sp.csr_matrix) -> CSR:
-    return CSR(m.indptr.astype(np.uint32), m.indices.astype(np.uint32),
-               np.ascontiguousarray(m.data, dtype=np.float64))
-
-
 class DistributedHierarchy:
     """One rank's part of the hierarchy (see the module's notes): per level its own block
     (CSR and diagonal), its couplings across the cuts, P and R = P^T of its rows; and the
@@ -209,7 +204,7 @@ class DistributedHierarchy:
             if last:
                 break
             if len(self.sizes) > 1:  # (the finest level smooths with today's matrix)
-                csr = _uint_csr(a)
+                csr = CSR.from_scipy(a)
                 diag = np.zeros(a.shape[0])
                 _diagonal(csr.indptr, csr.indices, csr.data, diag)
                 if _any(comm, not np.all(diag > 0.0)):
@@ -217,8 +212,8 @@ class DistributedHierarchy:
                 self.blocks.append(csr)
                 self.diagonals.append(diag)
                 self.couplings.append(coupling)
-            self.P.append(_uint_csr(p))
-            self.R.append(_uint_csr(p.T.tocsr()))
+            self.P.append(CSR.from_scipy(p))
+            self.R.append(CSR.from_scipy(p.T.tocsr()))
             # The next level: P_i^T A_ii P_i here, and P_i^T A_ij P_j with P_j's rows from
             # their owners.
             coarse_offsets = _offsets(comm, p.shape[1])
