@@ -26,8 +26,117 @@ from pathlib import Path
 import numpy as np
 
 
+def _rank_rows(saved, comm):
+    """(indptr, indices, data, b, lo, hi, n): the saved system with its rows renumbered so that
+    each rank's rows are contiguous, and this rank's range. ``slabs`` (saved["split"]) cuts the
+    rows into slabs along x with equal counts, as the distributed step does (each slab keeps
+    its particle order); ``rows`` takes contiguous blocks of the particle order."""
+    import scipy.sparse as sp
+
+    n = int(saved["n"])
+    indptr, indices, data, b = saved["indptr"], saved["indices"], saved["data"], saved["b"]
+    if str(saved["split"]) == "slabs" and comm.size > 1:
+        x = saved["x"]
+        cuts = np.quantile(x, np.arange(1, comm.size) / comm.size)
+        slab = np.searchsorted(cuts, x, side="right")
+        order = np.argsort(slab, kind="stable")
+        a = sp.csr_matrix((data, indices, indptr), shape=(n, n))[order][:, order].tocsr()
+        a.sort_indices()
+        indptr, indices, data, b = a.indptr, a.indices, a.data, b[order]
+        bounds = np.concatenate([[0], np.cumsum(np.bincount(slab, minlength=comm.size))])
+        lo, hi = int(bounds[comm.rank]), int(bounds[comm.rank + 1])
+    else:
+        lo, hi = comm.rank * n // comm.size, (comm.rank + 1) * n // comm.size
+    return indptr, indices, data, b, lo, hi, n
+
+
+class _RowBlock:
+    """This rank's rows of a global matrix as the distributed CG sees them (the owned block and
+    the couplings to other ranks' rows), for mpsflow's ``cg-amg`` on the saved matrix."""
+
+    def __init__(self, comm, indptr, indices, data, lo, hi, n):
+        import scipy.sparse as sp
+
+        from mpsflow.parallel.multigrid import _Coupling, _offsets
+        from mpsflow.pressure.multigrid import CSR
+
+        self.comm, self.n_rows, self.n_global = comm, hi - lo, n
+        rows = sp.csr_matrix((data[indptr[lo]:indptr[hi]], indices[indptr[lo]:indptr[hi]],
+                              indptr[lo:hi + 1] - indptr[lo]), shape=(hi - lo, n)).tocoo()
+        inside = (rows.col >= lo) & (rows.col < hi)
+        self.block = sp.csr_matrix((rows.data[inside], (rows.row[inside],
+                                                        rows.col[inside] - lo)),
+                                   shape=(hi - lo, hi - lo))
+        self.off = sp.csr_matrix((rows.data[~inside], (rows.row[~inside], rows.col[~inside])),
+                                 shape=(hi - lo, n))
+        self.block_csr = CSR.from_scipy(self.block)
+        self.coupling = _Coupling.from_global(comm, _offsets(comm, hi - lo), self.off)
+        self.products = 0.0
+
+    def off_matrix(self):
+        return self.off
+
+    def matvec(self, x, out=None):
+        from mpsflow.parallel.linalg import DistributedSystem
+
+        start = time.perf_counter()
+        try:
+            return DistributedSystem.matvec(self, x, out)
+        finally:
+            self.products += time.perf_counter() - start
+
+
+def cg_amg_worker(path: str) -> None:
+    """Under mpiexec: this rank's rows of the saved matrix, solved with mpsflow's ``cg-amg``
+    (the distributed classical AMG, :mod:`mpsflow.parallel.multigrid`)."""
+    from mpi4py import MPI
+
+    from mpsflow.parallel.linalg import _distributed_hierarchy, _pcg
+
+    comm = MPI.COMM_WORLD
+    indptr, indices, data, b, lo, hi, n = _rank_rows(np.load(path), comm)
+    system = _RowBlock(comm, indptr, indices, data, lo, hi, n)
+    comm.Barrier()
+    start = time.perf_counter()
+    hierarchy = _distributed_hierarchy(comm, system)
+    comm.Barrier()
+    setup = time.perf_counter() - start
+    cycles = [0.0, 0]
+    apply = hierarchy.preconditioner(system.block_csr, system.coupling)
+
+    def timed(r):
+        begin = time.perf_counter()
+        try:
+            return apply(r)
+        finally:
+            cycles[0] += time.perf_counter() - begin
+            cycles[1] += 1
+
+    b = np.ascontiguousarray(b[lo:hi])
+    solves = []
+    for _ in range(2):
+        cycles[:] = [0.0, 0]
+        system.products = 0.0
+        comm.Barrier()
+        start = time.perf_counter()
+        x, iterations, residual = _pcg(system, b, np.zeros_like(b), 1e-8, 1000, timed)
+        comm.Barrier()
+        solves.append(time.perf_counter() - start)
+    if comm.rank == 0:
+        print(json.dumps({"setup_s": setup, "solve_s": min(solves), "iterations": iterations,
+                          "converged": iterations >= 0 and residual <= 1e-7,
+                          "vcycle_ms": 1000 * cycles[0] / cycles[1],
+                          "vcycles": cycles[1], "levels": [int(v) for v in hierarchy.sizes],
+                          "coarsest": int(hierarchy.coarse_offsets[-1]),
+                          "products_ms": 1000 * system.products}))
+
+
 def worker(path: str, method: str) -> None:
-    """Under mpiexec: this rank's rows of the saved matrix, solved with PETSc."""
+    """Under mpiexec: this rank's rows of the saved matrix, solved with PETSc (or mpsflow's
+    ``cg-amg``)."""
+    if method == "cg-amg":
+        cg_amg_worker(path)
+        return
     import petsc4py
 
     petsc4py.init()
@@ -35,16 +144,13 @@ def worker(path: str, method: str) -> None:
     from petsc4py import PETSc
 
     comm = MPI.COMM_WORLD
-    saved = np.load(path)
-    n = int(saved["n"])
-    lo, hi = comm.rank * n // comm.size, (comm.rank + 1) * n // comm.size
-    indptr = saved["indptr"]
+    indptr, indices, data, rhs, lo, hi, n = _rank_rows(np.load(path), comm)
     first, last = indptr[lo], indptr[hi]
     index = PETSc.IntType
     a = PETSc.Mat().createAIJ(size=((hi - lo, n), (hi - lo, n)), comm=PETSc.COMM_WORLD,
                               csr=((indptr[lo:hi + 1] - first).astype(index),
-                                   saved["indices"][first:last].astype(index),
-                                   saved["data"][first:last]))
+                                   indices[first:last].astype(index),
+                                   data[first:last]))
     a.assemble()
     ksp = PETSc.KSP().create(comm=PETSc.COMM_WORLD)
     ksp.setType("cg")
@@ -57,7 +163,7 @@ def worker(path: str, method: str) -> None:
     ksp.setOperators(a)
     ksp.setTolerances(rtol=1e-8, atol=0.0, max_it=1000)
     b = a.createVecLeft()
-    b.setArray(saved["b"][lo:hi])
+    b.setArray(rhs[lo:hi])
     x = a.createVecRight()
     comm.Barrier()
     start = time.perf_counter()
@@ -83,6 +189,12 @@ def main() -> None:
     ap.add_argument("--size", default="1m")
     ap.add_argument("--ranks", default="1,2")
     ap.add_argument("--mpiexec", default="mpiexec")
+    ap.add_argument("--methods", default="cg-amg,petsc-hypre,petsc-gamg",
+                    help="solvers over the ranks (cg-amg needs mpi4py only; the PETSc ones "
+                         "petsc4py)")
+    ap.add_argument("--split", choices=("slabs", "rows"), default="slabs",
+                    help="the ranks' rows: slabs along x with equal counts, as the distributed "
+                         "step cuts them, or contiguous blocks of the particle order")
     ap.add_argument("--worker", nargs=2, metavar=("NPZ", "METHOD"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
@@ -96,7 +208,7 @@ def main() -> None:
     import numba
 
     numba.set_num_threads(1)
-    _, system, b = captured_ppe(args.size)
+    _, system, b, positions = captured_ppe(args.size, with_positions=True)
     a = system.csr.to_scipy()
     rows = []
     start = time.perf_counter()
@@ -108,14 +220,23 @@ def main() -> None:
         start = time.perf_counter()
         x, iterations = hierarchy.solve(matrix, b, np.zeros_like(b), 1e-8, 1000)
         solves.append(time.perf_counter() - start)
-    rows.append({"solver": "mpsflow `cg-amg`", "ranks": 1, "setup_s": setup,
-                 "solve_s": min(solves), "iterations": iterations, "converged": True})
+    apply = hierarchy.preconditioner(matrix)
+    apply(b)
+    start = time.perf_counter()
+    for _ in range(5):
+        apply(b)
+    rows.append({"solver": "one process (mpsflow's PCG)", "ranks": 1, "setup_s": setup,
+                 "solve_s": min(solves), "iterations": iterations, "converged": True,
+                 "vcycle_ms": 1000 * (time.perf_counter() - start) / 5})
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "ppe.npz"
-        np.savez(path, indptr=a.indptr, indices=a.indices, data=a.data, b=b, n=a.shape[0])
-        env = dict(os.environ, MPSFLOW_THREADS="1", OMP_NUM_THREADS="1")
-        for method in ("petsc-hypre", "petsc-gamg"):
+        np.savez(path, indptr=a.indptr, indices=a.indices, data=a.data, b=b, n=a.shape[0],
+                 x=positions[:, 0], split=args.split)
+        env = dict(os.environ, MPSFLOW_THREADS="1", NUMBA_NUM_THREADS="1", OMP_NUM_THREADS="1")
+        for method in args.methods.split(","):
             for ranks in [int(r) for r in args.ranks.split(",")]:
+                if method == "cg-amg" and ranks == 1:
+                    continue  # (the one-process row)
                 done = subprocess.run([args.mpiexec, *launcher_options(args.mpiexec), "-n",
                                        str(ranks), sys.executable, __file__, "--worker",
                                        str(path), method],
@@ -124,15 +245,23 @@ def main() -> None:
                     sys.exit(f"petsc_amg_cost: {method} on {ranks} ranks failed: "
                              f"{done.stderr.strip()[-1500:]}")
                 row = json.loads(done.stdout.strip().splitlines()[-1])
-                rows.append({"solver": f"`{method}`", "ranks": ranks, **row})
+                if "levels" in row:
+                    print(f"{method} on {ranks} ranks: rows per level on rank 0 "
+                          f"{row.pop('levels')}, gathered coarsest level {row.pop('coarsest')}"
+                          f" rows, products {row.pop('products_ms'):.1f} ms in the solve",
+                          file=sys.stderr)
+                label = "mpsflow `cg-amg`" if method == "cg-amg" else f"`{method}`"
+                rows.append({"solver": label, "ranks": ranks, **row})
     print(f"Size `{args.size}`: {a.shape[0]:,} rows, {a.nnz:,} entries; CG from zero to "
-          f"rtol 1e-8, one thread per process.\n")
-    print("| solver | ranks | set-up [s] | solve [s] | iterations | ms per iteration |")
-    print("|---|---|---|---|---|---|")
+          f"rtol 1e-8, one thread per process; ranks' rows: {args.split}.\n")
+    print("| solver | ranks | set-up [s] | solve [s] | iterations | ms per iteration | "
+          "ms per V-cycle |")
+    print("|---|---|---|---|---|---|---|")
     for r in rows:
         flag = "" if r["converged"] else " (not converged)"
         print(f"| {r['solver']} | {r['ranks']} | {r['setup_s']:.2f} | {r['solve_s']:.3f} | "
-              f"{r['iterations']}{flag} | {1000 * r['solve_s'] / max(r['iterations'], 1):.1f} |")
+              f"{r['iterations']}{flag} | {1000 * r['solve_s'] / max(r['iterations'], 1):.1f} | "
+              + (f"{r['vcycle_ms']:.1f} |" if "vcycle_ms" in r else "– |"))
 
 
 if __name__ == "__main__":

@@ -308,6 +308,56 @@ def test_the_flood_fill_in_several_queues_reaches_what_one_queue_reaches(threads
         numba.set_num_threads(before)
 
 
+@pytest.mark.parametrize("order", ["lattice", "reversed", "shuffled", "serpentine"])
+def test_the_flood_fill_marks_the_components_that_hold_a_surface_particle(order):
+    """The pass in index order with its queue for the particles reached after their turn
+    gives the flood's closure whatever the particle order: exactly the connected components
+    (pairs within re, dummies cut out) that hold a non-dummy surface particle, found here
+    independently by scipy.sparse.csgraph. The orders include a reversed and a shuffled one,
+    where most particles are reached after their turn, and a serpentine channel whose one
+    path winds back and forth across the index order."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    from mpsflow.pressure import assembly as A
+
+    re = 2.1 * L0
+    if order == "serpentine":  # a 1-particle-wide channel that doubles back 6 times
+        points = [(x, 8 * row) if row % 2 == 0 else (19 - x, 8 * row)
+                  for row in range(7) for x in range(20)]
+        points += [(19 if row % 2 == 0 else 0, 8 * row + k) for row in range(6)
+                   for k in range(1, 8)]
+        pos = L0 * np.array(points, dtype=float)
+        pos = pos[np.argsort(pos[:, 0] + 1e-3 * pos[:, 1], kind="stable")]  # x-major order
+    else:
+        blocks = [block(8, 8)[0] + np.array([dx, 0.0]) for dx in (0.0, 0.2, 0.4)]
+        pos = np.vstack(blocks)  # three 8 x 8 blocks, apart: three clusters
+        if order == "reversed":
+            pos = pos[::-1].copy()
+        elif order == "shuffled":
+            pos = pos[np.random.default_rng(5).permutation(pos.shape[0])].copy()
+    n = pos.shape[0]
+    rng = np.random.default_rng(9)
+    kind = np.zeros(n, dtype=np.int8)
+    kind[rng.random(n) < 0.05] = A.DUMMY  # dummies neither spread nor are reached
+    indptr, indices = neighbours(pos, re)
+    rows = np.repeat(np.arange(n), np.diff(indptr))
+    close = (((pos[rows] - pos[indices]) ** 2).sum(axis=1) < re * re) \
+        & (kind[rows] != A.DUMMY) & (kind[indices] != A.DUMMY)
+    graph = sp.csr_matrix((np.ones(int(close.sum())), (rows[close], indices[close])),
+                          shape=(n, n))
+    _, label = connected_components(graph, directed=False)
+    for trial in range(5):
+        surface = np.zeros(n, dtype=np.int8)
+        surface[rng.choice(n, size=1 + trial, replace=False)] = 1
+        seeded = np.unique(label[(surface == 1) & (kind != A.DUMMY)])
+        expected = np.isin(label, seeded) & (kind != A.DUMMY)
+        reached = A._connected_to_surface(pos, kind, surface, indptr, indices, re)
+        np.testing.assert_array_equal(reached, expected)
+        if order != "serpentine":
+            assert 0 < reached.sum() < n
+
+
 _COINCIDENT_SCRIPT = textwrap.dedent("""
     import itertools
     import numpy as np

@@ -169,13 +169,14 @@ class DistributedSystem:
                                                    self.off_matrix())
         return self._coupling
 
-    def matvec(self, x: np.ndarray) -> np.ndarray:
+    def matvec(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """A x for the owned rows, x the owned part of the global vector: the compiled
-        product with the owned block, plus the couplings to the other ranks' rows."""
+        product with the owned block, plus the couplings to the other ranks' rows; into
+        ``out`` where given (a fresh vector of a million doubles costs page faults)."""
         from ..pressure.multigrid import _matvec
 
         block = self.block_csr
-        y = np.empty(self.n_rows)
+        y = np.empty(self.n_rows) if out is None else out
         _matvec(block.indptr, block.indices, block.data, np.ascontiguousarray(x, float), y)
         coupling = self.coupling
         ghosts = coupling.halo.fetch(x)
@@ -221,27 +222,37 @@ def _pcg(dsys: DistributedSystem, b: np.ndarray, x0: np.ndarray, rtol: float,
     if norm_b == 0.0:
         return np.zeros_like(b), 0, 0.0
     x = np.array(x0, dtype=float, copy=True)
-    r = b - dsys.matvec(x)
+    ap = np.empty_like(x)  # the products' vector, reused
+    r = b - dsys.matvec(x, ap)
+    (rr,) = total(float(np.dot(r, r)))
+    if np.sqrt(rr) <= rtol * norm_b:
+        return x, 0, float(np.sqrt(rr) / norm_b)
     z = precondition(r)
     p = z.copy()
-    rz, rr = total(float(np.dot(r, z)), float(np.dot(r, r)))
+    (rz,) = total(float(np.dot(r, z)))
     iterations = 0
-    while np.sqrt(rr) > rtol * norm_b:
+    while True:
         if iterations >= max_iterations:
             iterations = -1
             break
-        ap = dsys.matvec(p)
+        dsys.matvec(p, ap)
         (pap,) = total(float(np.dot(p, ap)))
         if not pap > 0.0:
             iterations = -1  # breakdown: reported by the residual check
             break
         local_rr = _cg_update(x, r, p, ap, rz / pap)
         iterations += 1
+        # The residual is tested before the V-cycle (as on one process): the last iteration's
+        # preconditioned residual would be thrown away. One more reduction per iteration
+        # costs far less than that V-cycle.
+        (rr,) = total(local_rr)
+        if np.sqrt(rr) <= rtol * norm_b:
+            break
         z = precondition(r)
-        rz_new, rr = total(float(np.dot(r, z)), local_rr)
+        (rz_new,) = total(float(np.dot(r, z)))
         _new_direction(p, z, rz_new / rz)
         rz = rz_new
-    true = b - dsys.matvec(x)
+    true = b - dsys.matvec(x, ap)
     (tt,) = total(float(np.dot(true, true)))
     return x, iterations, float(np.sqrt(tt) / norm_b)
 

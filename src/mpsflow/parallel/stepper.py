@@ -45,7 +45,7 @@ from .. import operators as ops
 from ..diagnostics import fluid_summary, speed_and_outside
 from ..errors import SimulationError
 from ..instruments import COUNT_RADIUS, Instruments, fluid_neighbour_count
-from ..neighbors import VerletNeighbors, build_neighbor_list
+from ..neighbors import VerletNeighbors, build_neighbor_list, max_displacement
 from ..particles import FIELDS as PARTICLE_ARRAYS
 from ..particles import FLUID, WALL
 from ..pressure import SOURCE_TERMS, SURFACE_DETECTORS, SourceContext, SurfaceContext
@@ -53,7 +53,7 @@ from ..pressure import assemble_ppe
 from ..pressure.assembly import AssemblyBuffers, _connected_to_surface, solved_rows
 from ..pressure.gradients import GRADIENTS
 from ..pressure.sources import NEEDS_START_DENSITY, NEEDS_START_RATE
-from ..step import NEIGHBOUR_SKIN, StepStats
+from ..step import NEIGHBOUR_SKIN, StepStats, _all_finite
 from . import linalg
 from .halo import Halo, balanced_cuts, migrate
 from .multigrid import IndexHalo
@@ -381,9 +381,12 @@ class DistributedStepper:
     def _check_finite(self, pos, vel, ids, n_own, where: str) -> None:
         from mpi4py import MPI
 
-        bad = ~(np.isfinite(pos[:n_own]).all(axis=1) & np.isfinite(vel[:n_own]).all(axis=1))
-        if not self.comm.allreduce(int(np.count_nonzero(bad)), op=MPI.SUM):
+        # (one compiled pass in the common case; NumPy's isfinite().all() over the owned
+        # particles cost 13 ms a check at 500,000 particles a rank)
+        finite = _all_finite(pos[:n_own]) and _all_finite(vel[:n_own])
+        if self.comm.allreduce(int(finite), op=MPI.MIN):
             return
+        bad = ~(np.isfinite(pos[:n_own]).all(axis=1) & np.isfinite(vel[:n_own]).all(axis=1))
         found = np.sort(np.concatenate(self.comm.allgather(ids[:n_own][bad])))
         shown = ", ".join(str(i) for i in found[:10]) + (" ..." if found.size > 10 else "")
         raise SimulationError(
@@ -681,8 +684,7 @@ class DistributedStepper:
         """The largest distance any owned particle (of any rank) is from its anchor."""
         from mpi4py import MPI
 
-        moved = (float(np.sqrt(((position - anchor) ** 2).sum(axis=1).max()))
-                 if position.shape[0] else 0.0)
+        moved = float(max_displacement(position, anchor)) if position.shape[0] else 0.0
         return self.comm.allreduce(moved, op=MPI.MAX)
 
     def _gather_partition(self, ids, anchor, cuts) -> None:

@@ -89,10 +89,11 @@ def mpi_benchmark_setup(args, tool: str) -> tuple[str, str, dict]:
     return mpiexec, name, overrides
 
 
-def captured_ppe(size: str, steps: int = 3):
+def captured_ppe(size: str, steps: int = 3, with_positions: bool = False):
     """(case, PPE system, right-hand side) of benchmark ``size`` after ``steps`` steps: the
     system its last step assembles, and b = A p from the run's raw pressure, so that a solve
-    from zero has a known answer. For the solver benchmarks (benchmarks/thread_ceiling.py,
+    from zero has a known answer; ``with_positions`` adds the positions of the rows'
+    particles (to cut the rows into slabs as the ranks do). For the solver benchmarks (benchmarks/thread_ceiling.py,
     amg_strength_3d.py, amg_aggregation_3d.py); it runs on the current Numba thread count."""
     from ..config import load_case
     from ..pressure import assemble_ppe
@@ -109,7 +110,10 @@ def captured_ppe(size: str, steps: int = 3):
                           d.re_laplacian, d.n0_laplacian, d.lam, case.physics.density,
                           case.scheme.compressibility, case.time.dt, st.rows,
                           laplacian=case.scheme.laplacian, spacing=d.spacing)
-    return case, system, system.csr.to_scipy() @ p.pressure_raw[system.particle]
+    b = system.csr.to_scipy() @ p.pressure_raw[system.particle]
+    if with_positions:
+        return case, system, b, p.position[system.particle]
+    return case, system, b
 
 
 class StepClock:
