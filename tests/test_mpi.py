@@ -6,6 +6,7 @@ mpi4py and mpich). Skipped where mpi4py or an mpiexec is missing."""
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -84,7 +85,7 @@ def test_distributed_amg_is_the_galerkin_hierarchy_and_converges_as_one_process(
     assert done.returncode == 0, done.stderr[-2000:]
     import re
 
-    found = re.findall(r"ok (\d+) (\d+) (\d+) (\d+) (\d+) (\d+)", done.stdout)
+    found = re.findall(r"ok (\d+) (\d+) (\d+) (\d+) (\d+) (\d+) (\d+) (\d+)", done.stdout)
     assert sorted(int(f[0]) for f in found) == list(range(ranks))
     assert all(int(f[1]) <= int(f[2]) + 1 and int(f[3]) > 2 and int(f[4]) <= int(f[2]) + 2
                for f in found)
@@ -114,7 +115,7 @@ def _serial(name: str, steps: int, preset: str | None, overrides: dict):
     # shifting, filter, extrapolated walls, corrected kernels
     ("dam-break", "consistent", 100, "cg-amg", 1),
     # a moving wall (the gate is lifted), its acceleration in the extrapolated wall pressure;
-    # 2,900 rows: cg-amg's levels are coarsened on the ranks
+    # 2,900 rows: cg-amg's levels are coarsened on the ranks (no early gather)
     ("dam-break-gate", "consistent", 60, "cg-amg", 3),
 ])
 def test_two_ranks_give_the_particles_of_one(tmp_path, name, preset, steps, method, levels):
@@ -127,6 +128,7 @@ def test_two_ranks_give_the_particles_of_one(tmp_path, name, preset, steps, meth
     args = [str(HERE / "run_case.py"), name, str(steps), str(out)]
     args += [preset] if preset else []
     args += ["solver.rtol=1e-12", f"solver.mpi_method={method}"]
+    args += ["solver.mpi_gather_rows=0"] if levels is not None and levels > 1 else []
     done = mpirun(2, *args)
     assert done.returncode == 0, done.stderr[-2000:]
     two = np.load(out)
@@ -141,6 +143,28 @@ def test_two_ranks_give_the_particles_of_one(tmp_path, name, preset, steps, meth
     assert np.abs(two["velocity"] - one.velocity).max() < 1e-9 * l0 / case.time.dt
     assert np.abs(two["pressure_raw"] - one.pressure_raw).max() < 1e-6 * head
     assert np.array_equal(two["surface"], one.surface)
+
+
+def test_two_ranks_need_the_iterations_of_one_process(tmp_path):
+    """cg-amg's levels stop where the rows at the cuts are a large share of a small level, and
+    that level is gathered and factored (solver.mpi_gather_rows): the 56,864-particle dam
+    break then needs the PPE iterations of one process on 2 ranks, within half an iteration a
+    step (measured: 6.0 and 6.0; 6.9 with the levels coarsened down to 3,134 rows, i.e.
+    solver.mpi_gather_rows = 0)."""
+    from mpsflow.studies.bench import case_overrides
+
+    name, overrides = case_overrides("0.0015625")  # the benchmark's case (mps.c's kappa)
+    steps = 8
+    case = load_case(name, {**overrides, "output.hdf5": False, "output.vtu": False})
+    case = load_case(name, {**overrides, "output.hdf5": False, "output.vtu": False,
+                            "time.end_time": steps * case.time.dt})
+    serial = Simulation(case, output_dir=None).run()["ppe_iterations_mean"]
+    out = tmp_path / "two.npz"
+    done = mpirun(2, str(HERE / "run_case.py"), name, str(steps), str(out),
+                  *(f"{k}={json.dumps(v)}" for k, v in overrides.items()))
+    assert done.returncode == 0, done.stderr[-2000:]
+    two = float(np.load(out)["iterations"])
+    assert two <= serial + 0.5, (two, serial)
 
 
 # Every kind of instrument, and gravity tilted so that the potential energy sums g . r.
@@ -293,7 +317,8 @@ def test_resume_with_cg_amg_levels_is_bit_identical(tmp_path):
     ranks) stopped at 0.027 s and resumed to 0.06 s ends bit for bit where the straight run
     ends: the resumed run rebuilds the same distributed hierarchy from the checkpoint."""
     straight, split = tmp_path / "straight", tmp_path / "split"
-    common = ["--quiet", "--preset", "consistent", "--set", "output.figures=false"]
+    common = ["--quiet", "--preset", "consistent", "--set", "output.figures=false",
+              "--set", "solver.mpi_gather_rows=0"]  # (levels coarsened on the ranks)
     done = mpsflow(2, "run", "dam-break-gate", "--out", str(straight), *common,
                    "--set", "time.end_time=0.06")
     assert done.returncode == 0, done.stderr[-2000:]

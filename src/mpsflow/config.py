@@ -286,6 +286,11 @@ class SolverSettings(_Section):
         "cg-amg", description="the PPE solver on several MPI ranks: CG with the one-process "
         "classical AMG distributed over the ranks (built in), CG with block-Jacobi AMG (built "
         "in, more iterations), or PETSc's CG with GAMG or hypre BoomerAMG (needs petsc4py)")
+    mpi_gather_rows: Annotated[int, Field(ge=0)] = Field(
+        20_000, description="cg-amg over MPI ranks: a level of at most this many rows (all "
+        "ranks together) where the rows coupled across the cuts are a large share of a rank's "
+        "rows (mpsflow.parallel.multigrid.CUT_SHARE) is the coarsest, gathered and factored on "
+        "every rank (0: coarsen on to the smallest level)")
 
 
 class OutputSettings(_Section):

@@ -33,6 +33,10 @@ block = sp.csr_matrix((rows.data[inside], (rows.row[inside], rows.col[inside] - 
                       shape=(hi - lo, hi - lo))
 off = sp.csr_matrix((rows.data[~inside], (rows.row[~inside], rows.col[~inside])),
                     shape=(hi - lo, n))
+# Checks 1-4 look at a deep hierarchy: the early gather of a small level where the cuts are
+# a large share (GATHER_ROWS, CUT_SHARE) is off for them, and check 5 turns it on.
+default_gather = multigrid.GATHER_ROWS
+multigrid.GATHER_ROWS = 0
 h = DistributedHierarchy(comm, block, off)
 assert h.depth > 2, h.sizes
 
@@ -122,5 +126,13 @@ multigrid.KEEP_CUT_ROWS_COARSE = False
 without_rule = cg_iterations(DistributedHierarchy(comm, block, off).preconditioner(
     CSR.from_scipy(block), coupling))
 multigrid.KEEP_CUT_ROWS_COARSE = True
-print(f"ok {rank} {iterations} {serial} {h.depth} {with_cycle} {without_rule}")
+# 5. with the early gather (the default), the levels stop where the cut rows pass CUT_SHARE of
+# a rank's rows, the gathered level is larger, and CG needs no more iterations.
+multigrid.GATHER_ROWS = default_gather
+early = DistributedHierarchy(comm, block, off)
+assert early.depth < h.depth and early.coarse_offsets[-1] > h.coarse_offsets[-1]
+early_iterations = cg_iterations(early.preconditioner(CSR.from_scipy(block), coupling))
+assert 0 < early_iterations <= iterations, (early_iterations, iterations)
+print(f"ok {rank} {iterations} {serial} {h.depth} {with_cycle} {without_rule} "
+      f"{early_iterations} {early.depth}")
 sys.stdout.flush()

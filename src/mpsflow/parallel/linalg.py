@@ -281,12 +281,13 @@ class DistributedSolver:
     the fresh iteration count plus ten is rebuilt and the solve repeated."""
 
     def __init__(self, comm, method: str, rtol: float, max_iterations: int,
-                 reuse_steps: int = 100):
+                 reuse_steps: int = 100, gather_rows: int | None = None):
         if method not in MPI_SOLVERS:
             raise CaseError(f"solver.mpi_method = {method!r}: expected one of "
                             f"{', '.join(MPI_SOLVERS)}")
         self.comm, self.method = comm, method
         self.rtol, self.max_iterations, self.reuse_steps = rtol, max_iterations, reuse_steps
+        self.gather_rows = gather_rows  # cg-amg: see mpsflow.parallel.multigrid
         self.hierarchy = None  # built in: this rank's block hierarchy
         self._ksp = None  # PETSc
         self.fresh = True
@@ -309,7 +310,7 @@ class DistributedSolver:
         checkpoint) and take the policy's counters: a resumed run then continues as the
         uninterrupted one did."""
         if self.method == "cg-amg":
-            self.hierarchy = _distributed_hierarchy(self.comm, dsys)
+            self.hierarchy = _distributed_hierarchy(self.comm, dsys, self.gather_rows)
         elif self.method == "cg-block-amg":
             self.hierarchy = _block_hierarchy(self.comm, dsys.block)
         else:
@@ -360,7 +361,7 @@ class DistributedSolver:
             limit = (self.max_iterations if rebuild else
                      min(self.max_iterations, 3 * self.fresh_iterations + 10))
             if rebuild or self.hierarchy is None:
-                self.hierarchy = _distributed_hierarchy(self.comm, dsys)
+                self.hierarchy = _distributed_hierarchy(self.comm, dsys, self.gather_rows)
             try:
                 precondition = self.hierarchy.preconditioner(dsys.block_csr, dsys.coupling)
             except np.linalg.LinAlgError:  # (raised on every rank alike)
@@ -472,13 +473,13 @@ def _block_hierarchy(comm, block: sp.csr_matrix):
     return hierarchy
 
 
-def _distributed_hierarchy(comm, dsys: DistributedSystem):
+def _distributed_hierarchy(comm, dsys: DistributedSystem, gather_rows: int | None = None):
     """The distributed classical-AMG hierarchy of ``dsys``
     (:class:`~mpsflow.parallel.multigrid.DistributedHierarchy`); a failed build fails on every
     rank alike."""
     from .multigrid import DistributedHierarchy
 
     try:
-        return DistributedHierarchy(comm, dsys.block, dsys.off_matrix())
+        return DistributedHierarchy(comm, dsys.block, dsys.off_matrix(), gather_rows)
     except np.linalg.LinAlgError as err:
         raise PressureSolveError(f"PPE preconditioner over ranks (cg-amg): {err}") from None

@@ -34,15 +34,24 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from ..config import SolverSettings
 from ..pressure.multigrid import (CSR, Hierarchy, _diagonal, _forward_sweep_from_zero,
                                   _hybrid_gauss_seidel, _matvec, _residual)
 
 # Coarsening stops when the levels hold this many rows over all ranks, when a level keeps
 # more than STALLED of the rows of the one before on some rank (the rows at the cuts stay
-# coarse), or after MAX_LEVELS levels.
+# coarse), after MAX_LEVELS levels, or at a level of at most ``gather_rows`` rows over all
+# ranks (solver.mpi_gather_rows) where the rows coupled across the cuts are more than
+# CUT_SHARE of some rank's rows: there the hybrid Gauss-Seidel sweep treats those rows as
+# Jacobi does, a poor smoother, and the exact solve of the gathered level costs less than the
+# iterations it saves. On the million-particle column on 2 ranks (benchmarks/mpi_scaling.py)
+# CG took 7.4 iterations a step with the levels coarsened down to 3,134 rows, and 6.0 (one
+# process: 5.9) with 18,349 rows gathered; at 56,864 particles 6.9 and 6.0.
 COARSEST_ROWS = 512
 STALLED = 0.75
 MAX_LEVELS = 12
+GATHER_ROWS = SolverSettings.model_fields["mpi_gather_rows"].default
+CUT_SHARE = 0.05
 COARSE_DIRECT_ROWS = 50_000  # the gathered coarsest level is factored up to this size
 # The rule that keeps cg-amg as good as one process's hierarchy (see _interpolation); False
 # only to measure what it does (tests/mpi/amg_check.py).
@@ -184,8 +193,10 @@ class DistributedHierarchy:
     (CSR and diagonal), its couplings across the cuts, P and R = P^T of its rows; and the
     gathered coarsest level's solver."""
 
-    def __init__(self, comm, block: sp.csr_matrix, off: sp.csr_matrix):
+    def __init__(self, comm, block: sp.csr_matrix, off: sp.csr_matrix,
+                 gather_rows: int | None = None):
         self.comm = comm
+        gather_rows = GATHER_ROWS if gather_rows is None else gather_rows
         n = block.shape[0]
         if _any(comm, n == 0):
             raise np.linalg.LinAlgError("a rank without PPE rows")
@@ -197,7 +208,10 @@ class DistributedHierarchy:
         self.sizes = [n]
         coupling = _Coupling.from_global(comm, offsets, off)
         while True:
-            last = _any(comm, len(self.sizes) >= MAX_LEVELS) or offsets[-1] <= COARSEST_ROWS
+            # (every condition is global or reduced, so every rank takes the same branch)
+            last = (_any(comm, len(self.sizes) >= MAX_LEVELS) or offsets[-1] <= COARSEST_ROWS
+                    or (offsets[-1] <= gather_rows
+                        and _any(comm, coupling.rows.shape[0] > CUT_SHARE * a.shape[0])))
             p = None if last else _interpolation(a, coupling.rows)
             if not last and _any(comm, p is None or p.shape[1] > STALLED * a.shape[0]):
                 last = True
