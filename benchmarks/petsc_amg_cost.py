@@ -122,8 +122,15 @@ def cg_amg_worker(path: str) -> None:
         x, iterations, residual = _pcg(system, b, np.zeros_like(b), 1e-8, 1000, timed)
         comm.Barrier()
         solves.append(time.perf_counter() - start)
+    probe = np.random.default_rng(0).random(int(hierarchy.coarse_offsets[-1]))
+    hierarchy.coarse_solve(probe)
+    start = time.perf_counter()
+    for _ in range(20):
+        hierarchy.coarse_solve(probe)
+    coarse_ms = 1000 * (time.perf_counter() - start) / 20
     if comm.rank == 0:
         print(json.dumps({"setup_s": setup, "solve_s": min(solves), "iterations": iterations,
+                          "coarse_solve_ms": coarse_ms,
                           "converged": iterations >= 0 and residual <= 1e-7,
                           "vcycle_ms": 1000 * cycles[0] / cycles[1],
                           "vcycles": cycles[1], "levels": [int(v) for v in hierarchy.sizes],
@@ -248,8 +255,8 @@ def main() -> None:
                 if "levels" in row:
                     print(f"{method} on {ranks} ranks: rows per level on rank 0 "
                           f"{row.pop('levels')}, gathered coarsest level {row.pop('coarsest')}"
-                          f" rows, products {row.pop('products_ms'):.1f} ms in the solve",
-                          file=sys.stderr)
+                          f" rows (its solve {row.pop('coarse_solve_ms'):.2f} ms), products "
+                          f"{row.pop('products_ms'):.1f} ms in the solve", file=sys.stderr)
                 label = "mpsflow `cg-amg`" if method == "cg-amg" else f"`{method}`"
                 rows.append({"solver": label, "ranks": ranks, **row})
     print(f"Size `{args.size}`: {a.shape[0]:,} rows, {a.nnz:,} entries; CG from zero to "
