@@ -3,15 +3,16 @@ Dirichlet particle), in its forms, on the state of a benchmark size after 3 step
 
 * ``pass + queue``: ``assembly._connected_to_surface``, one pass in index order, then a
   breadth-first flood from the particles reached after their turn (one thread);
-* ``queues``: ``assembly._connected_in_queues``, one breadth-first flood per thread from its
-  run of the surface particles (the form of several threads);
+* ``parts``: ``assembly._connected_in_queues``, the same on contiguous parts of the
+  particles, one part per thread at the same time (the form of several threads);
 * ``breadth-first``: the form before the pass, written out below: one flood of every particle
-  from the surface.
+  from the surface (on several threads it was one such flood per thread, each from its run
+  of the surface particles).
 
     MPSFLOW_THREADS=2 python benchmarks/flood_fill.py --size 1m
 
 Prints milliseconds per call (the mean of 5 after one warm-up call) and checks that every form
-marks the same particles. ``queues`` runs on the Numba thread count (MPSFLOW_THREADS).
+marks the same particles. ``parts`` runs on the Numba thread count (MPSFLOW_THREADS).
 """
 
 from __future__ import annotations
@@ -74,7 +75,7 @@ def main() -> None:
     threads = _thread_count()
     queue = AssemblyBuffers().queue(threads, p.n)
     forms = {"pass + queue": lambda: _connected_to_surface(*state),
-             f"queues ({threads} thread(s))": lambda: _connected_in_queues(*state, queue),
+             f"parts ({threads} thread(s))": lambda: _connected_in_queues(*state, queue),
              "breadth-first": lambda: breadth_first(*state)}
     reference = _connected_to_surface(*state)
     print(f"Size `{args.size}`: {p.n:,} particles, {int(reference.sum()):,} reached.\n")

@@ -315,7 +315,8 @@ def test_the_flood_fill_marks_the_components_that_hold_a_surface_particle(order)
     (pairs within re, dummies cut out) that hold a non-dummy surface particle, found here
     independently by scipy.sparse.csgraph. The orders include a reversed and a shuffled one,
     where most particles are reached after their turn, and a serpentine channel whose one
-    path winds back and forth across the index order."""
+    path winds back and forth across the index order; and the threads' form, contiguous
+    parts with a pass and a flood each, with the parts run in any order."""
     import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
 
@@ -356,6 +357,18 @@ def test_the_flood_fill_marks_the_components_that_hold_a_surface_particle(order)
         np.testing.assert_array_equal(reached, expected)
         if order != "serpentine":
             assert 0 < reached.sum() < n
+        # The threads' form: contiguous parts, each a pass and a flood, run at the same time.
+        # Any order of the parts (here one after another, last part first or mixed) must give
+        # the closure, since a part's pass may be past a particle that another part marks.
+        for parts in (2, 3, 4):
+            for sequence in (range(parts), range(parts - 1, -1, -1),
+                             rng.permutation(parts)):
+                marked = A._seeds(kind, surface)
+                queue = np.empty(n, dtype=np.int32)
+                for q in sequence:
+                    A._pass_and_flood(pos, kind, marked, indptr, indices, re * re,
+                                      q * n // parts, (q + 1) * n // parts, queue)
+                np.testing.assert_array_equal(marked, expected)
 
 
 _COINCIDENT_SCRIPT = textwrap.dedent("""

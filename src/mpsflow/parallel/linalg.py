@@ -109,19 +109,24 @@ class DistributedSystem:
         from mpi4py import MPI
 
         self.comm = comm
-        particle = system.particle.astype(np.int64)
+        space = space or SplitSpace()
+        particle = system.particle
         n_local = halo.n_local
         self.n_rows = int(np.searchsorted(particle, halo.n_own))  # owned rows: a prefix
         self.offset = comm.exscan(self.n_rows, op=MPI.SUM) or 0
         self.n_global = comm.allreduce(self.n_rows, op=MPI.SUM)
         self.row_particle = particle[:self.n_rows]
-        # The global row of every local particle (-1: no row), the ghosts' from their owners.
-        global_row = np.full(n_local, -1, dtype=np.int64)
+        # The global row of every local particle (-1: no row), the ghosts' from their owners;
+        # and of every local row (its particle's). In arrays kept from step to step, as the
+        # split's (fresh arrays of half a million entries cost page faults every step).
+        global_row = space.take("global_row", n_local, np.int64)
+        global_row.fill(-1)
         global_row[self.row_particle] = self.offset + np.arange(self.n_rows)
         halo.refresh(global_row)
+        column_row = space.take("column_row", particle.shape[0], np.int64)
+        np.take(global_row, particle, out=column_row)
         csr = system.csr
         n = self.n_rows
-        space = space or SplitSpace()
         nnz = int(csr.indptr[n])
         # (o_*: each row sorted by local column, the scratch the two parts are cut from)
         o_idx, o_val = space.take("o_idx", nnz, np.int32), space.take("o_val", nnz, float)
@@ -129,7 +134,7 @@ class DistributedSystem:
         d_idx, d_val = space.take("d_idx", nnz, np.int32), space.take("d_val", nnz, float)
         g_ptr = space.take("g_ptr", n + 1, np.int64)
         g_idx, g_val = space.take("g_idx", nnz, np.int64), space.take("g_val", nnz, float)
-        nd, ng = _split_owned_rows(csr.indptr, csr.indices, csr.data, n, global_row[particle],
+        nd, ng = _split_owned_rows(csr.indptr, csr.indices, csr.data, n, column_row,
                                    o_idx, o_val, d_ptr, d_idx, d_val, g_ptr, g_idx, g_val)
         d_idx, d_val, g_idx, g_val = d_idx[:nd], d_val[:nd], g_idx[:ng], g_val[:ng]
         # The block of the owned rows and columns, and the ghosts' columns by global number

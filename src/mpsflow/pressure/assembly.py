@@ -32,26 +32,16 @@ PARTS_MIN_ROWS = 4096  # fewer rows: one thread fills them (a parallel region's 
 
 
 @nb.njit(cache=True)
-def _connected_to_surface(pos, kind, surface, indptr, indices, re):
-    """Flood fill from every surface particle through non-dummy neighbours within re.
-
-    Every reached particle spreads to its neighbours once, so the result is the flood's
-    closure. Most of them spread in one pass in index order, which reads the neighbour lists
-    and positions in memory order: a particle reached by its turn spreads then. Only those
-    reached after their turn (by a particle of higher index) are queued, and spread, with
-    whatever they reach, in a breadth-first flood after the pass. The lattice order of the
-    cases puts most neighbours of a particle close in index, so the queue is short: an eighth
-    of the particles in the million-particle column, where the pass and the flood took 25 ms
-    against 96 ms for a flood of every particle from the surface (the same set)."""
-    n = pos.shape[0]
-    reached = np.zeros(n, dtype=np.bool_)
-    for i in range(n):
-        if kind[i] != DUMMY and surface[i] == 1:
-            reached[i] = True
-    queue = np.empty(n, dtype=np.int64)
+def _pass_and_flood(pos, kind, reached, indptr, indices, re2, lo, hi, queue):
+    """Spread ``reached`` from the particles lo..hi-1 through non-dummy neighbours closer
+    than sqrt(re2): one pass over them in index order, in which a particle reached by its turn
+    spreads to its neighbours, then a breadth-first flood (``queue``, room for n) from each
+    particle this call marked whose turn it will not get here: one of lower index than the
+    particle that reached it, or one outside lo..hi (another part's pass, run at the same time,
+    may be past it). Every particle marked by the seeds or by a pass thus spreads once, in its
+    pass or from a queue, so the parts together give the flood's closure."""
     tail = 0
-    re2 = re * re
-    for i in range(n):
+    for i in range(lo, hi):
         if not reached[i]:
             continue
         for m in range(indptr[i], indptr[i + 1]):
@@ -60,7 +50,7 @@ def _connected_to_surface(pos, kind, surface, indptr, indices, re):
                 continue
             if squared_distance(pos, i, j) < re2:
                 reached[j] = True
-                if j < i:  # its turn has passed: it spreads from the queue
+                if j < i or j >= hi:  # its turn here has passed, or it is not this part's
                     queue[tail] = j
                     tail += 1
     head = 0
@@ -75,50 +65,51 @@ def _connected_to_surface(pos, kind, surface, indptr, indices, re):
                 reached[j] = True
                 queue[tail] = j
                 tail += 1
+
+
+@nb.njit(cache=True)
+def _seeds(kind, surface):
+    n = kind.shape[0]
+    reached = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        if kind[i] != DUMMY and surface[i] == 1:
+            reached[i] = True
+    return reached
+
+
+@nb.njit(cache=True)
+def _connected_to_surface(pos, kind, surface, indptr, indices, re):
+    """Flood fill from every surface particle through non-dummy neighbours within re
+    (:func:`_pass_and_flood` over all particles).
+
+    Most particles spread in the pass in index order, which reads the neighbour lists and
+    positions in memory order; the lattice order of the cases puts most neighbours of a
+    particle close in index, so the queue is short: an eighth of the particles in the
+    million-particle column, where the fill took 17 ms against 100 ms for a breadth-first
+    flood of every particle from the surface (the same set; benchmarks/flood_fill.py)."""
+    reached = _seeds(kind, surface)
+    queue = np.empty(pos.shape[0], dtype=np.int32)
+    _pass_and_flood(pos, kind, reached, indptr, indices, re * re, 0, pos.shape[0], queue)
     return reached
 
 
 @kernel
 def _connected_in_queues(pos, kind, surface, indptr, indices, re, queue):
-    """:func:`_connected_to_surface` on several threads: the surface particles are cut into
-    one run per row of ``queue`` (queues x particles), and each thread floods from its run
-    with a queue of its own. All share ``reached``: a thread that reads a particle as not yet
-    reached while another marks it may queue it too, so a particle is at worst visited twice;
-    none is missed, since whoever marks it queues it. The reached set is the flood's closure
-    whatever the order, so the result is the one-thread fill's. (Each thread queues a
-    particle at most once and never a seed, so a row of ``queue`` never overflows.)"""
+    """:func:`_connected_to_surface` on several threads: the particles are cut into one
+    contiguous part per row of ``queue`` (parts x particles), and each thread runs
+    :func:`_pass_and_flood` over its part with a queue of its own. All share ``reached``: a
+    thread that reads a particle as not yet reached while another marks it may queue it too,
+    so a particle is at worst visited twice; none is missed, since whoever marks it queues it
+    or reaches it in its pass. The reached set is the flood's closure whatever the order, so
+    the result is the one-thread fill's. (Each thread marks a particle at most once, so a row
+    of ``queue`` never overflows.)"""
     n = pos.shape[0]
-    reached = np.zeros(n, dtype=np.bool_)
-    seeds = 0
-    for i in range(n):
-        if kind[i] != DUMMY and surface[i] == 1:
-            reached[i] = True
-            seeds += 1
-    starts = np.empty(seeds, dtype=np.int32)
-    k = 0
-    for i in range(n):
-        if reached[i]:
-            starts[k] = i
-            k += 1
-    queues = queue.shape[0]
+    reached = _seeds(kind, surface)
+    parts = queue.shape[0]
     re2 = re * re
-    for q in nb.prange(queues):
-        tail = 0
-        for s in range(q * seeds // queues, (q + 1) * seeds // queues):
-            queue[q, tail] = starts[s]
-            tail += 1
-        head = 0
-        while head < tail:
-            i = queue[q, head]
-            head += 1
-            for m in range(indptr[i], indptr[i + 1]):
-                j = indices[m]
-                if reached[j] or kind[j] == DUMMY:
-                    continue
-                if squared_distance(pos, i, j) < re2:
-                    reached[j] = True
-                    queue[q, tail] = j
-                    tail += 1
+    for q in nb.prange(parts):
+        _pass_and_flood(pos, kind, reached, indptr, indices, re2, q * n // parts,
+                        (q + 1) * n // parts, queue[q])
     return reached
 
 
