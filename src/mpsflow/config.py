@@ -289,8 +289,9 @@ class SolverSettings(_Section):
     mpi_gather_rows: Annotated[int, Field(ge=0)] = Field(
         20_000, description="cg-amg over MPI ranks: a level of at most this many rows (all "
         "ranks together) where the rows coupled across the cuts are a large share of a rank's "
-        "rows (mpsflow.parallel.multigrid.CUT_SHARE) is the coarsest, gathered and factored on "
-        "every rank (0: coarsen on to the smallest level)")
+        "rows and whose LU factors are small (mpsflow.parallel.multigrid.CUT_SHARE, "
+        "GATHER_FILL) is the coarsest, gathered and factored on every rank (0: coarsen on to "
+        "the smallest level)")
 
 
 class OutputSettings(_Section):

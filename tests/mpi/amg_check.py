@@ -126,13 +126,21 @@ multigrid.KEEP_CUT_ROWS_COARSE = False
 without_rule = cg_iterations(DistributedHierarchy(comm, block, off).preconditioner(
     CSR.from_scipy(block), coupling))
 multigrid.KEEP_CUT_ROWS_COARSE = True
-# 5. with the early gather (the default), the levels stop where the cut rows pass CUT_SHARE of
-# a rank's rows, the gathered level is larger, and CG needs no more iterations.
+# 5. with the early gather and no limit on its factors, the levels stop where the cut rows
+# pass CUT_SHARE of a rank's rows, the gathered level is larger, and CG needs no more
+# iterations; with the default limit (GATHER_FILL) this small 5-point matrix's gathered level
+# has factors larger than a rank's matrix, so it coarsens on, to the deep hierarchy.
 multigrid.GATHER_ROWS = default_gather
+default_fill = multigrid.GATHER_FILL
+multigrid.GATHER_FILL = 1e9
 early = DistributedHierarchy(comm, block, off)
+multigrid.GATHER_FILL = default_fill
 assert early.depth < h.depth and early.coarse_offsets[-1] > h.coarse_offsets[-1]
+assert not early.gather_refused
 early_iterations = cg_iterations(early.preconditioner(CSR.from_scipy(block), coupling))
 assert 0 < early_iterations <= iterations, (early_iterations, iterations)
+refused = DistributedHierarchy(comm, block, off)
+assert refused.gather_refused and refused.sizes == h.sizes
 print(f"ok {rank} {iterations} {serial} {h.depth} {with_cycle} {without_rule} "
       f"{early_iterations} {early.depth}")
 sys.stdout.flush()

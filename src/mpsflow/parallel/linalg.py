@@ -306,15 +306,22 @@ class DistributedSolver:
         self.fresh = True
 
     def counters(self) -> dict[str, int]:
-        """The reuse policy's state, for a checkpoint (see :meth:`adopt`)."""
-        return {"age": self.age, "fresh_iterations": self.fresh_iterations,
-                "excess": self.excess, "builds": self.builds}
+        """The reuse policy's state, for a checkpoint (see :meth:`adopt`); with cg-amg also
+        the early gather's row limit, which drops to 0 once a build found a gathered level's
+        factors too big (every later build would factor and refuse a similar level)."""
+        counters = {"age": self.age, "fresh_iterations": self.fresh_iterations,
+                    "excess": self.excess, "builds": self.builds}
+        if self.method == "cg-amg" and self.gather_rows is not None:
+            counters["gather_rows"] = self.gather_rows
+        return counters
 
     def adopt(self, dsys: "DistributedSystem", counters: dict[str, int]) -> None:
         """Build the preconditioner from ``dsys`` (the system it was built from before a
         checkpoint) and take the policy's counters: a resumed run then continues as the
         uninterrupted one did."""
         if self.method == "cg-amg":
+            if "gather_rows" in counters:
+                self.gather_rows = int(counters["gather_rows"])
             self.hierarchy = _distributed_hierarchy(self.comm, dsys, self.gather_rows)
         elif self.method == "cg-block-amg":
             self.hierarchy = _block_hierarchy(self.comm, dsys.block)
@@ -367,6 +374,8 @@ class DistributedSolver:
                      min(self.max_iterations, 3 * self.fresh_iterations + 10))
             if rebuild or self.hierarchy is None:
                 self.hierarchy = _distributed_hierarchy(self.comm, dsys, self.gather_rows)
+                if self.hierarchy.gather_refused:
+                    self.gather_rows = 0
             try:
                 precondition = self.hierarchy.preconditioner(dsys.block_csr, dsys.coupling)
             except np.linalg.LinAlgError:  # (raised on every rank alike)

@@ -46,12 +46,21 @@ from ..pressure.multigrid import (CSR, Hierarchy, _diagonal, _forward_sweep_from
 # Jacobi does, a poor smoother, and the exact solve of the gathered level costs less than the
 # iterations it saves. On the million-particle column on 2 ranks (benchmarks/mpi_scaling.py)
 # CG took 7.4 iterations a step with the levels coarsened down to 3,134 rows, and 6.0 (one
-# process: 5.9) with 18,349 rows gathered; at 56,864 particles 6.9 and 6.0.
+# process: 5.9) with 18,349 rows gathered.
 COARSEST_ROWS = 512
 STALLED = 0.75
 MAX_LEVELS = 12
 GATHER_ROWS = SolverSettings.model_fields["mpi_gather_rows"].default
 CUT_SHARE = 0.05
+# ... and only where the gathered level's LU factors hold at most GATHER_FILL times the finest
+# level's entries per rank (the mean over the ranks): a V-cycle passes over those entries
+# about six times, the factored solve once over its factors. Measured on 2 ranks: the
+# million-particle column's 18,131 gathered rows have factors of 0.45 times a rank's finest
+# entries (gathered: 6.0 CG iterations a step instead of 7.4); the 56,864-particle dam break's
+# 14,303 rows 7.9 times, and the 109,346-particle 3D dam break's 13,612 rows 28 times (its
+# step took 215 ms with them gathered against 110 ms with the levels coarsened on,
+# benchmarks/mpi_profile.py --size 3d:0.01); those two coarsen on.
+GATHER_FILL = 1.0
 COARSE_DIRECT_ROWS = 50_000  # the gathered coarsest level is factored up to this size
 # The rule that keeps cg-amg as good as one process's hierarchy (see _interpolation); False
 # only to measure what it does (tests/mpi/amg_check.py).
@@ -181,6 +190,35 @@ def _interpolation(a: sp.csr_matrix, cut_rows: np.ndarray) -> sp.csr_matrix | No
     return sp.csr_matrix(_classical_interpolation(a, strength, splitting))
 
 
+def _gathered(comm, a: sp.csr_matrix, off: sp.csr_matrix, offsets) -> sp.csr_matrix:
+    """A level of every rank (own blocks ``a``, couplings ``off`` by global column) gathered
+    onto every rank as one sparse matrix, in the same order on every rank."""
+    own, cross = a.tocoo(), off.tocoo()
+    start = int(offsets[comm.rank])
+    parts = comm.allgather((np.concatenate([own.row, cross.row]) + start,
+                            np.concatenate([own.col + start, cross.col]),
+                            np.concatenate([own.data, cross.data])))
+    total = int(offsets[-1])
+    gathered = sp.csr_matrix((np.concatenate([q[2] for q in parts]),
+                              (np.concatenate([q[0] for q in parts]),
+                               np.concatenate([q[1] for q in parts]))), shape=(total, total))
+    gathered.sum_duplicates()
+    gathered.sort_indices()
+    return gathered
+
+
+def _factored(gathered: sp.csr_matrix, fill_limit: float | None = None):
+    """The solve of the gathered level's sparse LU factors (SuperLU is deterministic: every
+    rank gets the same factors and solutions), or None where the factors hold more than
+    ``fill_limit`` entries."""
+    from scipy.sparse.linalg import splu
+
+    lu = splu(gathered.tocsc(), permc_spec="MMD_AT_PLUS_A")
+    if fill_limit is not None and lu.L.nnz + lu.U.nnz > fill_limit:
+        return None
+    return lu.solve
+
+
 def _any(comm, flag: bool) -> bool:
     """Whether ``flag`` holds on any rank (so that every rank decides alike)."""
     from mpi4py import MPI
@@ -206,12 +244,22 @@ class DistributedHierarchy:
         off = sp.csr_matrix(off)  # global columns
         a = sp.csr_matrix(block)
         self.sizes = [n]
+        # The factors of an early-gathered level may hold up to GATHER_FILL times the finest
+        # level's entries per rank (the mean over the ranks).
+        fill_limit = GATHER_FILL * comm.allreduce(a.nnz + off.nnz) / comm.Get_size()
         coupling = _Coupling.from_global(comm, offsets, off)
+        self.coarse_solve = None
+        self.gather_refused = False  # a level was gathered early and its factors were too big
         while True:
             # (every condition is global or reduced, so every rank takes the same branch)
-            last = (_any(comm, len(self.sizes) >= MAX_LEVELS) or offsets[-1] <= COARSEST_ROWS
-                    or (offsets[-1] <= gather_rows
-                        and _any(comm, coupling.rows.shape[0] > CUT_SHARE * a.shape[0])))
+            last = _any(comm, len(self.sizes) >= MAX_LEVELS) or offsets[-1] <= COARSEST_ROWS
+            if (not last and offsets[-1] <= gather_rows
+                    and _any(comm, coupling.rows.shape[0] > CUT_SHARE * a.shape[0])):
+                solve = _factored(_gathered(comm, a, off, offsets), fill_limit)
+                if solve is not None:
+                    self.coarse_solve, last = solve, True
+                else:  # its factors would cost more than its V-cycle: coarsen on
+                    gather_rows, self.gather_refused = 0, True
             p = None if last else _interpolation(a, coupling.rows)
             if not last and _any(comm, p is None or p.shape[1] > STALLED * a.shape[0]):
                 last = True
@@ -242,29 +290,17 @@ class DistributedHierarchy:
             coupling = _Coupling.from_global(comm, offsets, off)
             self.sizes.append(a.shape[0])
         self.depth = len(self.sizes)  # (1: a small matrix, solved whole on every rank)
-        # The coarsest level of every rank, gathered onto every rank as one sparse matrix.
-        own, cross = a.tocoo(), off.tocoo()
-        start = int(offsets[comm.rank])
-        parts = comm.allgather((np.concatenate([own.row, cross.row]) + start,
-                                np.concatenate([own.col + start, cross.col]),
-                                np.concatenate([own.data, cross.data])))
-        total = int(offsets[-1])
-        gathered = sp.csr_matrix((np.concatenate([q[2] for q in parts]),
-                                  (np.concatenate([q[0] for q in parts]),
-                                   np.concatenate([q[1] for q in parts]))),
-                                 shape=(total, total))
-        gathered.sum_duplicates()
-        gathered.sort_indices()
-        # Factored (SuperLU is deterministic: every rank gets the same factors and solutions)
-        # up to COARSE_DIRECT_ROWS rows; a larger one (many cuts) is solved by one V-cycle of
-        # the one-process hierarchy built on it (an inexact coarse solve, still symmetric).
-        if total <= COARSE_DIRECT_ROWS:
-            from scipy.sparse.linalg import splu
-
-            self.coarse_solve = splu(gathered.tocsc(), permc_spec="MMD_AT_PLUS_A").solve
-        else:
-            coarse_matrix = CSR.from_scipy(gathered)
-            self.coarse_solve = Hierarchy.build(gathered).preconditioner(coarse_matrix)
+        if self.coarse_solve is None:
+            # The coarsest level of every rank, gathered onto every rank as one sparse
+            # matrix: factored up to COARSE_DIRECT_ROWS rows; a larger one (many cuts) is
+            # solved by one V-cycle of the one-process hierarchy built on it (an inexact
+            # coarse solve, still symmetric).
+            gathered = _gathered(comm, a, off, offsets)
+            if gathered.shape[0] <= COARSE_DIRECT_ROWS:
+                self.coarse_solve = _factored(gathered)
+            else:
+                coarse_matrix = CSR.from_scipy(gathered)
+                self.coarse_solve = Hierarchy.build(gathered).preconditioner(coarse_matrix)
         self.coarse_offsets = offsets
 
     def preconditioner(self, block: CSR, finest: "_Coupling"):

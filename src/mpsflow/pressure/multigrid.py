@@ -608,7 +608,8 @@ class ReusedMultigrid:
         counters: a resumed run then continues exactly as the uninterrupted one."""
         self.hierarchy = Hierarchy.build(_csr_parts(matrix))
         for key, value in counters.items():
-            setattr(self, key, int(value))
+            if key in self.counters():  # (an MPI run's checkpoint holds cg-amg's gather_rows)
+                setattr(self, key, int(value))
 
     def solve(self, matrix, b, x0, rtol, max_iterations) -> tuple[np.ndarray, int, int]:
         """Returns (x, iterations, info); info = 0 on convergence."""
