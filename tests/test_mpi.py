@@ -115,7 +115,7 @@ def _serial(name: str, steps: int, preset: str | None, overrides: dict):
     # shifting, filter, extrapolated walls, corrected kernels
     ("dam-break", "consistent", 100, "cg-amg", 1),
     # a moving wall (the gate is lifted), its acceleration in the extrapolated wall pressure;
-    # 2,900 rows: cg-amg's levels are coarsened on the ranks (no early gather)
+    # 2,900 rows: cg-amg's levels are coarsened on the ranks (the early gather refused)
     ("dam-break-gate", "consistent", 60, "cg-amg", 3),
 ])
 def test_two_ranks_give_the_particles_of_one(tmp_path, name, preset, steps, method, levels):
@@ -128,7 +128,6 @@ def test_two_ranks_give_the_particles_of_one(tmp_path, name, preset, steps, meth
     args = [str(HERE / "run_case.py"), name, str(steps), str(out)]
     args += [preset] if preset else []
     args += ["solver.rtol=1e-12", f"solver.mpi_method={method}"]
-    args += ["solver.mpi_gather_rows=0"] if levels is not None and levels > 1 else []
     done = mpirun(2, *args)
     assert done.returncode == 0, done.stderr[-2000:]
     two = np.load(out)
@@ -315,12 +314,13 @@ def test_cli_two_ranks_dam_break_outputs_and_bit_identical_resume(tmp_path):
 
 
 def test_resume_with_cg_amg_levels_is_bit_identical(tmp_path):
-    """The gate case with `consistent` on 2 ranks (2,900 PPE rows: cg-amg coarsens on the
-    ranks) stopped at 0.027 s and resumed to 0.06 s ends bit for bit where the straight run
-    ends: the resumed run rebuilds the same distributed hierarchy from the checkpoint."""
+    """The gate case with `consistent` on 2 ranks (2,900 PPE rows: cg-amg refuses to gather
+    them early, their factors being larger than a rank's matrix, and coarsens on the ranks)
+    stopped at 0.027 s and resumed to 0.06 s ends bit for bit where the straight run ends:
+    the resumed run rebuilds the same distributed hierarchy from the checkpoint, which keeps
+    the refusal (multigrid_gather_rows = 0)."""
     straight, split = tmp_path / "straight", tmp_path / "split"
-    common = ["--quiet", "--preset", "consistent", "--set", "output.figures=false",
-              "--set", "solver.mpi_gather_rows=0"]  # (levels coarsened on the ranks)
+    common = ["--quiet", "--preset", "consistent", "--set", "output.figures=false"]
     done = mpsflow(2, "run", "dam-break-gate", "--out", str(straight), *common,
                    "--set", "time.end_time=0.06")
     assert done.returncode == 0, done.stderr[-2000:]
@@ -331,6 +331,8 @@ def test_resume_with_cg_amg_levels_is_bit_identical(tmp_path):
                      "time.end_time=0.06")
     assert second.returncode == 0, second.stderr[-2000:]
     _same_checkpoints(straight, split, 150)
+    with h5py.File(split / "checkpoint.h5") as f:
+        assert int(f.attrs["multigrid_gather_rows"]) == 0
 
 
 def test_two_ranks_write_vtu_pieces_with_a_pvtu_index_that_equals_the_hdf5_frames(tmp_path):
