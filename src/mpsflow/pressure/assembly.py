@@ -31,6 +31,22 @@ PARTS_MIN_ROWS = 4096  # fewer rows: one thread fills them (a parallel region's 
                        # moves cost more than the second thread gains)
 
 
+@nb.njit(cache=True, inline="always")
+def _spread(pos, kind, reached, indptr, indices, re2, i, turn, hi, queue, tail):
+    """Mark i's unmarked non-dummy neighbours closer than sqrt(re2); queue those below
+    ``turn`` or from ``hi`` on. Returns the queue's new length."""
+    for m in range(indptr[i], indptr[i + 1]):
+        j = indices[m]
+        if reached[j] or kind[j] == DUMMY:
+            continue
+        if squared_distance(pos, i, j) < re2:
+            reached[j] = True
+            if j < turn or j >= hi:
+                queue[tail] = j
+                tail += 1
+    return tail
+
+
 @nb.njit(cache=True)
 def _pass_and_flood(pos, kind, reached, indptr, indices, re2, lo, hi, queue):
     """Spread ``reached`` from the particles lo..hi-1 through non-dummy neighbours closer
@@ -40,31 +56,16 @@ def _pass_and_flood(pos, kind, reached, indptr, indices, re2, lo, hi, queue):
     particle that reached it, or one outside lo..hi (another part's pass, run at the same time,
     may be past it). Every particle marked by the seeds or by a pass thus spreads once, in its
     pass or from a queue, so the parts together give the flood's closure."""
+    n = pos.shape[0]
     tail = 0
     for i in range(lo, hi):
-        if not reached[i]:
-            continue
-        for m in range(indptr[i], indptr[i + 1]):
-            j = indices[m]
-            if reached[j] or kind[j] == DUMMY:
-                continue
-            if squared_distance(pos, i, j) < re2:
-                reached[j] = True
-                if j < i or j >= hi:  # its turn here has passed, or it is not this part's
-                    queue[tail] = j
-                    tail += 1
+        if reached[i]:
+            tail = _spread(pos, kind, reached, indptr, indices, re2, i, i, hi, queue, tail)
     head = 0
-    while head < tail:
-        i = queue[head]
+    while head < tail:  # (every particle marked here is queued: turn n)
+        tail = _spread(pos, kind, reached, indptr, indices, re2, queue[head], n, hi, queue,
+                       tail)
         head += 1
-        for m in range(indptr[i], indptr[i + 1]):
-            j = indices[m]
-            if reached[j] or kind[j] == DUMMY:
-                continue
-            if squared_distance(pos, i, j) < re2:
-                reached[j] = True
-                queue[tail] = j
-                tail += 1
 
 
 @nb.njit(cache=True)
@@ -85,7 +86,7 @@ def _connected_to_surface(pos, kind, surface, indptr, indices, re):
     Most particles spread in the pass in index order, which reads the neighbour lists and
     positions in memory order; the lattice order of the cases puts most neighbours of a
     particle close in index, so the queue is short: an eighth of the particles in the
-    million-particle column, where the fill took 17 ms against 100 ms for a breadth-first
+    million-particle column, where the fill took 16 ms against 104 ms for a breadth-first
     flood of every particle from the surface (the same set; benchmarks/flood_fill.py)."""
     reached = _seeds(kind, surface)
     queue = np.empty(pos.shape[0], dtype=np.int32)
