@@ -213,6 +213,8 @@ def _factored(gathered: sp.csr_matrix, fill_limit: float | None = None):
     ``fill_limit`` entries."""
     from scipy.sparse.linalg import splu
 
+    if fill_limit is not None and gathered.nnz > fill_limit:
+        return None  # the factors hold at least the matrix's entries: refused unfactored
     lu = splu(gathered.tocsc(), permc_spec="MMD_AT_PLUS_A")
     if fill_limit is not None and lu.L.nnz + lu.U.nnz > fill_limit:
         return None
