@@ -180,6 +180,10 @@ def captured(size: str, repeat: int) -> None:
     y, z, xx = np.zeros(n), np.zeros(n), np.zeros(n)
     diag, scratch, frozen = np.zeros(n), np.zeros(n), np.zeros(n)
     M._diagonal(a.indptr, a.indices, a.data, diag)
+    # The V-cycle runs in the hierarchy's precision (multigrid.PRECONDITIONER_DTYPE).
+    low = M.PRECONDITIONER_DTYPE
+    low_val, low_diag, low_x = a.data.astype(low), diag.astype(low), x.astype(low)
+    low_scratch, low_frozen, low_z = (np.zeros(n, low) for _ in range(3))
     print("| solver piece | 1 thread [ms] | 2 threads [ms] | speed-up | matrix stream, 1 thread |")
     print("|---|---|---|---|---|")
     pieces = {
@@ -188,8 +192,8 @@ def captured(size: str, repeat: int) -> None:
         "Gauss-Seidel sweep": (lambda par: lambda: M._hybrid_gauss_seidel.variant(par)(
             a.indptr, a.indices, a.data, diag, xx, x, frozen, False), True),
         "V-cycle": (lambda par: lambda: M._vcycle.variant(par)(
-            a.indptr, a.indices, a.data, diag, scratch, frozen, h.h_int, h.h_val, h.offsets,
-            h.lower, h.work, x, z), False),
+            a.indptr, a.indices, low_val, low_diag, low_scratch, low_frozen, h.h_int, h.h_val,
+            h.offsets, h.lower, h.work, low_x, low_z), False),
         "PCG solve to 1e-8": (lambda par: lambda: h.solve(a, b, None, 1e-8, 500), False),
     }
     for label, (make, streams) in pieces.items():

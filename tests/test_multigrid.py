@@ -78,6 +78,37 @@ def test_fresh_hierarchy_matches_direct_solve(shape):
         assert h.levels >= 2 and it < 30
 
 
+def test_single_precision_cycle_keeps_the_double_precision_solve():
+    """The V-cycle in float32 (the default, multigrid.PRECONDITIONER_DTYPE) and in float64 on
+    the same jittered tank: the stored hierarchy is float32, CG still meets a tolerance far
+    below float32's resolution (1e-12 on the float64 residual), in at most one iteration more,
+    to the same solution; the float32 cycle is symmetric to float32 round-off, the float64 one
+    to float64 round-off."""
+    pos, kind, surface = tank(90, 60, 0.05, 11)
+    system = system_for(pos, kind, surface)
+    rng = np.random.default_rng(12)
+    b = rng.standard_normal(len(pos))
+    b[surface[system.particle] == 1] = 0.0
+    single = Hierarchy.build(system.csr)
+    double = Hierarchy.build(system.csr, precision=np.float64)
+    assert single.levels >= 3 and single.levels == double.levels
+    assert all(v.dtype == np.float32 for v in single.h_val) and single.work.dtype == np.float32
+    assert all(v.dtype == np.float64 for v in double.h_val)
+    x32, it32 = single.solve(system.csr, b, None, 1e-12, 500)
+    x64, it64 = double.solve(system.csr, b, None, 1e-12, 500)
+    assert it32 > 0 and it64 > 0 and abs(it32 - it64) <= 1
+    assert relative_residual(system.csr, x32, b) <= 1e-12
+    exact = spla.spsolve(system.matrix.tocsc(), b)
+    np.testing.assert_allclose(x32, exact, rtol=0, atol=1e-10 * np.abs(exact).max())
+    u, v = rng.standard_normal((2, len(pos)))
+    for h, bound in ((single, 1e-5), (double, 1e-12)):
+        apply = h.preconditioner(system.csr)
+        umv, vmu = u @ apply(v), v @ apply(u)
+        assert abs(umv - vmu) <= bound * abs(umv)
+    umv, vmu = u @ single.preconditioner(system.csr)(v), v @ single.preconditioner(system.csr)(u)
+    assert abs(umv - vmu) > 1e-14 * abs(umv)  # (it is float32: not symmetric to float64)
+
+
 def test_stale_hierarchy_still_converges_to_the_new_systems_solution():
     """Built on one configuration, used for another: a fixed SPD preconditioner, so CG still
     converges (more slowly at most), even where particles changed between surface and inner."""

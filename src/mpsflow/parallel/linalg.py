@@ -478,7 +478,9 @@ def _block_hierarchy(comm, block: sp.csr_matrix):
     hierarchy = None
     if block.shape[0]:
         try:
-            hierarchy = Hierarchy.build(block)
+            # float64: the distributed solvers' preconditioners stay exactly symmetric (and
+            # their results as before); the one-process solve runs its cycle in float32
+            hierarchy = Hierarchy.build(block, precision=np.float64)
         except np.linalg.LinAlgError:
             failed = True
     if any(comm.allgather(failed)):

@@ -302,7 +302,9 @@ class DistributedHierarchy:
                 self.coarse_solve = _factored(gathered)
             else:
                 coarse_matrix = CSR.from_scipy(gathered)
-                self.coarse_solve = Hierarchy.build(gathered).preconditioner(coarse_matrix)
+                # float64, as the rest of this cycle (the one-process default is float32)
+                self.coarse_solve = Hierarchy.build(gathered, precision=np.float64
+                                                    ).preconditioner(coarse_matrix)
         self.coarse_offsets = offsets
 
     def preconditioner(self, block: CSR, finest: "_Coupling"):

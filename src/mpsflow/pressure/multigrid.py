@@ -11,7 +11,8 @@ costs iterations, and :class:`ReusedMultigrid` decides when to rebuild it.
 
 The V-cycle runs entirely in Numba: pre-smoothing by one forward, post-smoothing by one backward
 Gauss-Seidel sweep (so the cycle is symmetric), Galerkin coarse operators from PyAMG, and a
-dense Cholesky solve on the coarsest level. Gauss-Seidel is applied in fixed blocks of rows,
+dense Cholesky solve on the coarsest level. The cycle works in single precision
+(:data:`PRECONDITIONER_DTYPE`), CG in double precision: see the note there. Gauss-Seidel is applied in fixed blocks of rows,
 each block sweeping with the values of the other blocks frozen at the start of the sweep
 ("hybrid" Gauss-Seidel); the blocks depend only on the level's size, never on the thread
 count, so the solution is bit-identical for any number of threads. Dot products are summed
@@ -30,6 +31,23 @@ import scipy.sparse as sp
 from ..operators import TEAMS, kernel, team_first
 
 PARALLEL = False  # each variant of a kernel sees its own value (see operators.Kernel)
+
+# The precision of the V-cycle: the hierarchy's values, its work vectors and a copy of the
+# current matrix's values that the finest level smooths with. CG itself (its products,
+# residuals, updates and the convergence test) stays in float64, so the tolerance is met by the
+# float64 residual of the float64 system. The preconditioner only has to approximate A^-1:
+# the round-off of a single-precision cycle (about 1e-7 of its output) is far smaller than the
+# error one V-cycle leaves (it reduces the error by a factor of order 0.1). The cycle is
+# memory-bound: its loops stream the matrix entries (4-byte index and value
+# instead of 4 + 8 bytes) and gather vector entries (half the cache lines). On the captured
+# PPEs of the benchmark sizes (benchmarks/mixed_precision_vcycle.py, 1 thread) the solve to
+# 1e-8 took the same iterations, its float64 residual agreed to three digits and the
+# solution to 1e-11 of its largest value, in less time at every size (docs/speed.md, "The
+# V-cycle in single precision"). Memory is about even: the stored values take half the bytes,
+# and the rounded copy of the current matrix adds about as much back. The cycle in float32 is
+# symmetric to round-off only; CG's breakdown checks and the rebuild-and-repeat of a failed
+# solve (ReusedMultigrid) cover what that could cost.
+PRECONDITIONER_DTYPE = np.float32
 
 # Rows per Gauss-Seidel / reduction block (at most MAX_BLOCKS blocks per vector).
 _BLOCK_ROWS = 512
@@ -307,10 +325,37 @@ def _vcycle(f_ptr, f_idx, f_val, f_diag, f_scratch, f_frozen, h_int, h_val, offs
 
 
 @kernel
+def _precondition(ptr, idx, low_val, low_diag, low_scratch, low_frozen, h_int, h_val, offsets,
+                  lower, work, r, z, low_r, low_z):
+    """z = M^-1 r (float64 vectors) by one V-cycle in the precision of the ``low_*`` arrays
+    and of the hierarchy: r is rounded into low_r, the cycle writes low_z, z takes it."""
+    for i in range(r.shape[0]):
+        low_r[i] = r[i]
+    _vcycle(ptr, idx, low_val, low_diag, low_scratch, low_frozen, h_int, h_val, offsets, lower,
+            work, low_r, low_z)
+    for i in range(z.shape[0]):
+        z[i] = low_z[i]
+
+
+@nb.njit(cache=True)
+def _round_values(val, low_val):
+    """low_val[:nnz] = val in the cycle's precision; returns that view."""
+    n = val.shape[0]
+    out = low_val[:n]
+    for m in range(n):
+        out[m] = val[m]
+    return out
+
+
+@kernel
 def _pcg(ptr, idx, val, b, x, rtol, max_iterations, h_int, h_val, offsets, lower, work, r, z,
-         p, q, diag, frozen):
+         p, q, low_diag, low_frozen, low_r, low_z, low_scratch, low_val):
     """Preconditioned CG from the start vector x (overwritten). Returns the iteration count,
-    or -1 when ``max_iterations`` pass without reaching ||r|| <= rtol ||b||."""
+    or -1 when ``max_iterations`` pass without reaching ||r|| <= rtol ||b||.
+
+    The products and vectors of CG are float64; the V-cycle smooths with ``low_val`` (at least
+    nnz long), the matrix's values rounded to the hierarchy's precision (see
+    PRECONDITIONER_DTYPE), with the low_* vectors of that precision."""
     norm_b = np.sqrt(_dot(b, b))
     if norm_b == 0.0:
         for i in range(x.shape[0]):
@@ -320,11 +365,13 @@ def _pcg(ptr, idx, val, b, x, rtol, max_iterations, h_int, h_val, offsets, lower
     _residual(ptr, idx, val, x, b, r)
     if np.sqrt(_dot(r, r)) <= target:
         return 0
-    _diagonal(ptr, idx, val, diag)
-    for i in range(diag.shape[0]):
-        if not diag[i] > 0.0:  # a row without a positive diagonal: Gauss-Seidel cannot
-            return -1          # smooth it (and would divide by zero); the solve fails
-    _vcycle(ptr, idx, val, diag, q, frozen, h_int, h_val, offsets, lower, work, r, z)
+    cycle_val = _round_values(val, low_val)
+    _diagonal(ptr, idx, cycle_val, low_diag)
+    for i in range(low_diag.shape[0]):
+        if not low_diag[i] > 0.0:  # a row without a positive diagonal: Gauss-Seidel cannot
+            return -1              # smooth it (and would divide by zero); the solve fails
+    _precondition(ptr, idx, cycle_val, low_diag, low_scratch, low_frozen, h_int, h_val, offsets,
+                  lower, work, r, z, low_r, low_z)
     for i in range(p.shape[0]):
         p[i] = z[i]
     rz = _dot(r, z)
@@ -341,7 +388,8 @@ def _pcg(ptr, idx, val, b, x, rtol, max_iterations, h_int, h_val, offsets, lower
             r[i] -= alpha * q[i]
         if np.sqrt(_dot(r, r)) <= target:
             return it
-        _vcycle(ptr, idx, val, diag, q, frozen, h_int, h_val, offsets, lower, work, r, z)
+        _precondition(ptr, idx, cycle_val, low_diag, low_scratch, low_frozen, h_int, h_val,
+                      offsets, lower, work, r, z, low_r, low_z)
         rz_new = _dot(r, z)
         if not rz_new > 0.0:  # breakdown (r z = 0 before convergence): never divide by it
             return -1
@@ -470,16 +518,23 @@ class Hierarchy:
     vectors."""
 
     h_int: tuple  # A indptr, A indices, P indptr, P indices, R indptr, R indices (uint32)
-    h_val: tuple  # A values, P values, R values, A diagonals
+    h_val: tuple  # A values, P values, R values, A diagonals (PRECONDITIONER_DTYPE)
     offsets: np.ndarray
-    lower: np.ndarray  # Cholesky factor of the coarsest matrix
+    lower: np.ndarray  # Cholesky factor of the coarsest matrix (float64)
     work: np.ndarray  # (4, coarse rows): x, b, r and frozen values of the coarse levels
-    vectors: tuple  # r, z, p, q, diagonal and frozen values of the fine level
+    # CG's r, z, p, q (float64); the fine level's diagonal, frozen values, rounded r and z, and
+    # scratch, in the cycle's precision
+    vectors: tuple
     size: int
     levels: int
+    # the current matrix's values rounded for the cycle (grown to the largest nnz seen)
+    low_values: np.ndarray = None
 
     @classmethod
-    def build(cls, matrix: sp.csr_matrix, max_coarse: int = 64) -> "Hierarchy":
+    def build(cls, matrix: sp.csr_matrix, max_coarse: int = 64,
+              precision=PRECONDITIONER_DTYPE) -> "Hierarchy":
+        """The hierarchy of ``matrix``, its V-cycle in ``precision`` (float32 by default;
+        the distributed solver keeps float64, see mpsflow.parallel.multigrid)."""
         # Classical strength, RS splitting and interpolation draw no random numbers, so the
         # hierarchy depends on the matrix alone (a resumed run rebuilds the same one).
         a = matrix.to_scipy() if isinstance(matrix, CSR) else sp.csr_matrix(matrix)
@@ -514,7 +569,7 @@ class Hierarchy:
             offsets[2 * row + 1, 1:len(mats) + 1] = np.cumsum(nnz)
             ptr = np.zeros(sum(rows), np.uint32)
             idx = np.empty(sum(nnz), np.uint32)
-            val = np.empty(sum(nnz))
+            val = np.empty(sum(nnz), precision)
             for k in range(len(mats)):
                 m = mats[k]
                 if m is None:
@@ -526,26 +581,36 @@ class Hierarchy:
                 mats[k] = None
             h_int += [ptr, idx]
             h_val.append(val)
-        h_val.append(diag)
+        h_val.append(diag.astype(precision))
+        low = precision
         return cls(h_int=tuple(h_int), h_val=tuple(h_val), offsets=offsets, lower=lower,
-                   work=np.zeros((4, offsets[8, -1] - offsets[8, 1])),
-                   vectors=tuple(np.zeros(n0) for _ in range(6)), size=n0, levels=nlev)
+                   work=np.zeros((4, offsets[8, -1] - offsets[8, 1]), low),
+                   vectors=tuple(np.zeros(n0) for _ in range(4))
+                   + tuple(np.zeros(n0, low) for _ in range(5)), size=n0, levels=nlev)
+
+    def _rounded(self, val: np.ndarray) -> np.ndarray:
+        """A buffer of at least val's length in the cycle's precision (kept between solves:
+        the matrix's entry count changes a little from step to step)."""
+        if self.low_values is None or self.low_values.shape[0] < val.shape[0]:
+            self.low_values = np.empty(val.shape[0] + val.shape[0] // 8, self.work.dtype)
+        return self.low_values
 
     def preconditioner(self, matrix: CSR | sp.csr_matrix):
         """z = M^-1 r, one V-cycle of this hierarchy smoothed on ``matrix`` at the finest level
         (same size as the hierarchy's), as a function of r: the block preconditioner of the
         distributed solve (:mod:`mpsflow.parallel.linalg`)."""
         ptr, idx, val = _csr_parts(matrix)
-        r_scratch, diag, frozen = self.vectors[3], self.vectors[4], self.vectors[5]
-        _diagonal(ptr, idx, val, diag)
+        diag, frozen, low_r, low_z, scratch = self.vectors[4:]
+        low_val = val.astype(self.work.dtype)  # fixed for the preconditioner's lifetime
+        _diagonal(ptr, idx, low_val, diag)
         if not np.all(diag > 0.0):
             raise np.linalg.LinAlgError("a row without a positive diagonal")
 
         def apply(r: np.ndarray) -> np.ndarray:
             z = np.empty(r.shape[0])
-            _vcycle(ptr, idx, val, diag, r_scratch, frozen, self.h_int, self.h_val,
-                    self.offsets, self.lower, self.work,
-                    np.ascontiguousarray(r, dtype=np.float64), z)
+            _precondition(ptr, idx, low_val, diag, scratch, frozen, self.h_int, self.h_val,
+                          self.offsets, self.lower, self.work,
+                          np.ascontiguousarray(r, dtype=np.float64), z, low_r, low_z)
             return z
 
         return apply
@@ -557,7 +622,7 @@ class Hierarchy:
         x = np.zeros_like(b) if x0 is None else np.array(x0, dtype=np.float64)
         it = _pcg(ptr, idx, val, np.ascontiguousarray(b, dtype=np.float64), x, rtol,
                   max_iterations, self.h_int, self.h_val, self.offsets, self.lower, self.work,
-                  *self.vectors)
+                  *self.vectors, self._rounded(val))
         return x, int(it)
 
 
