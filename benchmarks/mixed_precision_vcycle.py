@@ -1,4 +1,4 @@
-"""The PPE solve with the V-cycle in float64 and in float32 (PRECONDITIONER_DTYPE), CG in
+"""The PPE solve with the V-cycle in float64 and in float32 (solver.cycle_precision), CG in
 float64 both ways, on the system a benchmark size assembles after 3 steps.
 
     MPSFLOW_THREADS=1 NUMBA_NUM_THREADS=1 python benchmarks/mixed_precision_vcycle.py
@@ -9,9 +9,9 @@ dtype of the hierarchy values, work vectors and rounded matrix values handed to 
 hierarchy is built once; each solve starts from zero with rtol = 1e-8 and includes the
 rounding of the matrix values. Prints iterations, the float64 relative residual, the largest
 difference to the float64-cycle solution (relative to its largest value) and the best and
-median times, alternating the two precisions. The float64 cycle takes the hierarchy's stored
-values widened (they were rounded to float32 when it was built): that changes its operators by
-round-off, not its cost. Measurements only, never test assertions.
+median times, alternating the two precisions. The float32 cycle takes the float64 hierarchy's
+values rounded, as Hierarchy.build(precision=np.float32) stores them. Measurements only, never
+test assertions.
 """
 
 from __future__ import annotations

@@ -12,7 +12,8 @@ solve, the rest). 1 rank is the one-process solver
 (``cg-amg``); N ranks use ``solver.mpi_method`` (default the built-in distributed
 ``cg-amg``; ``--method cg-block-amg`` for block Jacobi; ``--method petsc-gamg`` where
 petsc4py is installed, with ``--mpiexec`` naming the launcher of
-the MPI it was built against). Writes mpi.json and mpi.md to ``--out``.
+the MPI it was built against). ``--precision float32`` runs every rank count with
+``solver.cycle_precision = "float32"``. Writes mpi.json and mpi.md to ``--out``.
 """
 
 from __future__ import annotations
@@ -67,6 +68,8 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--steps", type=int, default=10)
     ap.add_argument("--method", default="cg-amg", help="solver.mpi_method on N > 1 ranks")
+    ap.add_argument("--precision", choices=("float64", "float32"), default=None,
+                    help="solver.cycle_precision on every rank count (default: the case's)")
     ap.add_argument("--mpiexec", default=None, help="launcher (default: the one beside python)")
     ap.add_argument("--python", default=sys.executable)
     ap.add_argument("--out", type=Path, default=None)

@@ -180,8 +180,8 @@ def captured(size: str, repeat: int) -> None:
     y, z, xx = np.zeros(n), np.zeros(n), np.zeros(n)
     diag, scratch, frozen = np.zeros(n), np.zeros(n), np.zeros(n)
     M._diagonal(a.indptr, a.indices, a.data, diag)
-    # The V-cycle runs in the hierarchy's precision (multigrid.PRECONDITIONER_DTYPE).
-    low = M.PRECONDITIONER_DTYPE
+    # The V-cycle runs in the hierarchy's precision (solver.cycle_precision; float64 here).
+    low = h.work.dtype
     low_val, low_diag, low_x = a.data.astype(low), diag.astype(low), x.astype(low)
     low_scratch, low_frozen, low_z = (np.zeros(n, low) for _ in range(3))
     print("| solver piece | 1 thread [ms] | 2 threads [ms] | speed-up | matrix stream, 1 thread |")

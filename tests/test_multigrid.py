@@ -79,9 +79,9 @@ def test_fresh_hierarchy_matches_direct_solve(shape):
 
 
 def test_single_precision_cycle_keeps_the_double_precision_solve():
-    """The V-cycle in float32 (the default, multigrid.PRECONDITIONER_DTYPE) and in float64 on
-    the same jittered tank: the stored hierarchy is float32, CG still meets a tolerance far
-    below float32's resolution (1e-12 on the float64 residual), in at most one iteration more,
+    """The V-cycle in float32 (solver.cycle_precision = "float32") and in float64 (the
+    default) on the same jittered tank: the stored hierarchy is float32, CG still meets a
+    tolerance far below float32's resolution (1e-12 on the float64 residual), in at most one iteration more,
     to the same solution; the float32 cycle is symmetric to float32 round-off, the float64 one
     to float64 round-off."""
     pos, kind, surface = tank(90, 60, 0.05, 11)
@@ -89,8 +89,8 @@ def test_single_precision_cycle_keeps_the_double_precision_solve():
     rng = np.random.default_rng(12)
     b = rng.standard_normal(len(pos))
     b[surface[system.particle] == 1] = 0.0
-    single = Hierarchy.build(system.csr)
-    double = Hierarchy.build(system.csr, precision=np.float64)
+    single = Hierarchy.build(system.csr, precision=np.float32)
+    double = Hierarchy.build(system.csr)
     assert single.levels >= 3 and single.levels == double.levels
     assert all(v.dtype == np.float32 for v in single.h_val) and single.work.dtype == np.float32
     assert all(v.dtype == np.float64 for v in double.h_val)
@@ -216,3 +216,24 @@ def test_lean_setup_gives_pyamgs_ruge_stuben_hierarchy():
         assert abs(mine.A - ref.A).max() <= 1e-12 * scale
     for mine, ref in zip(ours[:-1], theirs[:-1]):
         assert abs(mine.P - ref.P).max() <= 1e-12
+
+
+def test_case_setting_runs_the_dam_break_with_a_single_precision_cycle():
+    """``solver.cycle_precision = "float32"`` on the built-in dam break, 40 steps (0.04 s),
+    against the default float64 cycle: every step's PPE takes the same iterations within one,
+    and the raw pressures agree within the solver's tolerance (1e-8) of the largest (measured
+    5e-13: before the flow has had time to amplify round-off into another splash)."""
+    from mpsflow import Simulation, load_case
+
+    runs = {}
+    for precision in ("float64", "float32"):
+        iterations = []
+        sim = Simulation(load_case("dam-break", {"time.end_time": 0.04,
+                                                 "solver.cycle_precision": precision}))
+        sim.callbacks.append(lambda s, stats: iterations.append(stats.ppe_iterations))
+        sim.run()
+        assert sim.stepper.pressure_solver.multigrid.precision == np.dtype(precision)
+        runs[precision] = sim.particles.pressure_raw.copy(), np.array(iterations)
+    (p64, it64), (p32, it32) = runs["float64"], runs["float32"]
+    assert len(it64) == len(it32) == 40 and np.all(np.abs(it64 - it32) <= 1)
+    assert np.abs(p32 - p64).max() <= 1e-8 * np.abs(p64).max()

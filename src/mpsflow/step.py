@@ -184,7 +184,8 @@ class Stepper:
         self._ppe_buffers = AssemblyBuffers()
         self.pressure_solver = PressureSolver(case.solver.method, case.solver.rtol,
                                               case.solver.max_iterations,
-                                              case.solver.reuse_steps)
+                                              case.solver.reuse_steps,
+                                              case.solver.cycle_precision)
         self._rhs = np.zeros(self.rows[1].shape[0])
         self._multigrid_position: np.ndarray | None = None
         self._multigrid_surface: np.ndarray | None = None

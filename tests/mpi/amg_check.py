@@ -3,7 +3,8 @@ Poisson matrix cut into one row block per rank (slabs of the grid).
 
 Checks on every rank: each level is the Galerkin operator P^T A P of the whole matrix, P the
 ranks' interpolations side by side (assembled from every rank's own block and couplings); the
-V-cycle is symmetric; CG with it converges in at most one iteration more than with the
+V-cycle is symmetric (to float64 round-off; in float32 to float32 round-off, with CG's
+iterations unchanged); CG with it converges in at most one iteration more than with the
 one-process hierarchy (two with the coarsest level solved by a V-cycle), and more without
 keeping the rows at the cuts coarse. Prints "ok <rank> <iterations> <one-process iterations>
 <levels> <iterations with a coarsest V-cycle> <iterations without the rule>"."""
@@ -38,7 +39,10 @@ off = sp.csr_matrix((rows.data[~inside], (rows.row[~inside], rows.col[~inside]))
 default_gather = multigrid.GATHER_ROWS
 multigrid.GATHER_ROWS = 0
 h = DistributedHierarchy(comm, block, off)
-assert h.depth > 2, h.sizes
+# solver.cycle_precision = "float32": the same levels, stored in float32
+h32 = DistributedHierarchy(comm, block, off, precision=np.float32)
+assert h.depth > 2 and h.sizes == h32.sizes, (h.sizes, h32.sizes)
+assert h.blocks[1].data.dtype == np.float64 and h32.blocks[1].data.dtype == np.float32
 
 
 def scipy_of(c: CSR, shape):
@@ -95,14 +99,14 @@ def cg_iterations(apply) -> int:
     return iterations
 
 
-def symmetric(apply) -> bool:
+def symmetric(apply, bound=1e-12) -> bool:
     rng = np.random.default_rng(7)
     u, v = rng.normal(size=n), rng.normal(size=n)
     mu = apply(u[lo:hi].copy()).copy()
     mv = apply(v[lo:hi].copy()).copy()
     umv = comm.allreduce(float(u[lo:hi] @ mv))
     vmu = comm.allreduce(float(v[lo:hi] @ mu))
-    return abs(umv - vmu) <= 1e-12 * abs(umv)
+    return abs(umv - vmu) <= bound * abs(umv)
 
 
 # 2. the V-cycle is symmetric (u . M v = v . M u), and 3. CG to 1e-8 with it needs at most one
@@ -114,6 +118,11 @@ assert symmetric(apply)
 iterations = cg_iterations(apply)
 _, serial = Hierarchy.build(a).solve(a, np.sin(np.arange(n) * 0.37), None, 1e-8, 100)
 assert 0 < iterations <= serial + 1, (iterations, serial)
+# the float32 cycle: symmetric to float32 round-off (not to float64's), and CG with it needs
+# the float64 cycle's iterations
+apply32 = h32.preconditioner(CSR.from_scipy(block), coupling)
+assert symmetric(apply32, 1e-5) and not symmetric(apply32)
+assert cg_iterations(apply32) == iterations, (cg_iterations(apply32), iterations)
 multigrid.COARSE_DIRECT_ROWS = 0
 inexact = DistributedHierarchy(comm, block, off).preconditioner(CSR.from_scipy(block),
                                                                 coupling)

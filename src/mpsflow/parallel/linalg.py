@@ -286,13 +286,17 @@ class DistributedSolver:
     the fresh iteration count plus ten is rebuilt and the solve repeated."""
 
     def __init__(self, comm, method: str, rtol: float, max_iterations: int,
-                 reuse_steps: int = 100, gather_rows: int | None = None):
+                 reuse_steps: int = 100, gather_rows: int | None = None,
+                 cycle_precision: str = "float64"):
         if method not in MPI_SOLVERS:
             raise CaseError(f"solver.mpi_method = {method!r}: expected one of "
                             f"{', '.join(MPI_SOLVERS)}")
         self.comm, self.method = comm, method
         self.rtol, self.max_iterations, self.reuse_steps = rtol, max_iterations, reuse_steps
         self.gather_rows = gather_rows  # cg-amg: see mpsflow.parallel.multigrid
+        from ..pressure.multigrid import CYCLE_PRECISIONS
+
+        self.precision = CYCLE_PRECISIONS[cycle_precision]  # of the built-in V-cycles
         self.hierarchy = None  # built in: this rank's block hierarchy
         self._ksp = None  # PETSc
         self.fresh = True
@@ -322,9 +326,10 @@ class DistributedSolver:
         if self.method == "cg-amg":
             if "gather_rows" in counters:
                 self.gather_rows = int(counters["gather_rows"])
-            self.hierarchy = _distributed_hierarchy(self.comm, dsys, self.gather_rows)
+            self.hierarchy = _distributed_hierarchy(self.comm, dsys, self.gather_rows,
+                                                    self.precision)
         elif self.method == "cg-block-amg":
-            self.hierarchy = _block_hierarchy(self.comm, dsys.block)
+            self.hierarchy = _block_hierarchy(self.comm, dsys.block, self.precision)
         else:
             a = self._petsc_matrix(dsys)
             self._ksp = self._new_ksp(a)
@@ -373,7 +378,8 @@ class DistributedSolver:
             limit = (self.max_iterations if rebuild else
                      min(self.max_iterations, 3 * self.fresh_iterations + 10))
             if rebuild or self.hierarchy is None:
-                self.hierarchy = _distributed_hierarchy(self.comm, dsys, self.gather_rows)
+                self.hierarchy = _distributed_hierarchy(self.comm, dsys, self.gather_rows,
+                                                        self.precision)
                 if self.hierarchy.gather_refused:
                     self.gather_rows = 0
             try:
@@ -386,7 +392,7 @@ class DistributedSolver:
             limit = (self.max_iterations if rebuild else
                      min(self.max_iterations, 3 * self.fresh_iterations + 10))
             if rebuild or self.hierarchy is None:
-                self.hierarchy = _block_hierarchy(self.comm, dsys.block)
+                self.hierarchy = _block_hierarchy(self.comm, dsys.block, self.precision)
             precondition = (self.hierarchy.preconditioner(dsys.block_csr)
                             if self.hierarchy is not None else (lambda r: r.copy()))
             return _pcg(dsys, b, x0, self.rtol, limit, precondition)
@@ -469,7 +475,7 @@ def _reuse(ksp, flag: bool) -> None:
     target.setReusePreconditioner(flag)
 
 
-def _block_hierarchy(comm, block: sp.csr_matrix):
+def _block_hierarchy(comm, block: sp.csr_matrix, precision=np.float64):
     """This rank's block hierarchy (classical AMG, :class:`~mpsflow.pressure.multigrid.
     Hierarchy`), or None for an empty block. A failed build fails on every rank."""
     from ..pressure.multigrid import Hierarchy
@@ -478,9 +484,7 @@ def _block_hierarchy(comm, block: sp.csr_matrix):
     hierarchy = None
     if block.shape[0]:
         try:
-            # float64: the distributed solvers' preconditioners stay exactly symmetric (and
-            # their results as before); the one-process solve runs its cycle in float32
-            hierarchy = Hierarchy.build(block, precision=np.float64)
+            hierarchy = Hierarchy.build(block, precision=precision)
         except np.linalg.LinAlgError:
             failed = True
     if any(comm.allgather(failed)):
@@ -489,13 +493,15 @@ def _block_hierarchy(comm, block: sp.csr_matrix):
     return hierarchy
 
 
-def _distributed_hierarchy(comm, dsys: DistributedSystem, gather_rows: int | None = None):
+def _distributed_hierarchy(comm, dsys: DistributedSystem, gather_rows: int | None = None,
+                           precision=np.float64):
     """The distributed classical-AMG hierarchy of ``dsys``
     (:class:`~mpsflow.parallel.multigrid.DistributedHierarchy`); a failed build fails on every
     rank alike."""
     from .multigrid import DistributedHierarchy
 
     try:
-        return DistributedHierarchy(comm, dsys.block, dsys.off_matrix(), gather_rows)
+        return DistributedHierarchy(comm, dsys.block, dsys.off_matrix(), gather_rows,
+                                    precision)
     except np.linalg.LinAlgError as err:
         raise PressureSolveError(f"PPE preconditioner over ranks (cg-amg): {err}") from None

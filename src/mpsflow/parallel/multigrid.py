@@ -19,7 +19,9 @@ above ``COARSE_DIRECT_ROWS`` rows, one V-cycle of the one-process hierarchy buil
 The cycle is the one-process V(1,1) cycle, with Gauss-Seidel hybrid across the ranks as it is
 across the threads' row blocks on one process: each rank sweeps its rows with the other
 ranks' values of before the sweep (exchanged first), forward before restriction and backward
-after prolongation, which keeps the cycle symmetric and CG applicable. Per cycle a level
+after prolongation, which keeps the cycle symmetric and CG applicable. As on one process the
+cycle runs in float64 or, with ``solver.cycle_precision = "float32"``, in float32 (stored
+levels, vectors and the values its exchanges carry); CG runs in float64. Per cycle a level
 exchanges ghost values twice (for the residual after the pre-smoothing, and before the
 post-smoothing); the coarsest level is one all-gather.
 
@@ -92,16 +94,21 @@ class IndexHalo:
         self.send_displ = np.concatenate([[0], np.cumsum(self.send_counts)[:-1]])
         self.recv_displ = np.concatenate([[0], np.cumsum(self.recv_counts)[:-1]])
         self.n = needed.shape[0]
-        self._send = np.empty(self.send_index.shape[0])
+        self._send = {}  # a send buffer per dtype of x
 
     def fetch(self, x: np.ndarray) -> np.ndarray:
+        """The values in x's dtype (float64 or float32)."""
         from mpi4py import MPI
 
-        np.take(x, self.send_index, out=self._send)
-        out = np.empty(self.n)
-        self.comm.Alltoallv([self._send, (self.send_counts, self.send_displ), MPI.DOUBLE],
-                            [out, (self.recv_counts, self.recv_displ), MPI.DOUBLE])
-        IndexHalo.bytes_sent += self._send.nbytes
+        kind = MPI.FLOAT if x.dtype == np.float32 else MPI.DOUBLE
+        send = self._send.get(x.dtype)
+        if send is None:
+            send = self._send[x.dtype] = np.empty(self.send_index.shape[0], x.dtype)
+        np.take(x, self.send_index, out=send)
+        out = np.empty(self.n, x.dtype)
+        self.comm.Alltoallv([send, (self.send_counts, self.send_displ), kind],
+                            [out, (self.recv_counts, self.recv_displ), kind])
+        IndexHalo.bytes_sent += send.nbytes
         IndexHalo.fetches += 1
         return out
 
@@ -130,6 +137,13 @@ class _Coupling:
     def __init__(self, comm, offsets, rows, block, columns):
         self.rows, self.block, self.columns = rows, block, columns
         self.halo = IndexHalo(comm, offsets, columns)
+
+    def rounded(self, dtype) -> "_Coupling":
+        """The same coupling (the same halo) with its entries in ``dtype``."""
+        twin = object.__new__(_Coupling)
+        twin.rows, twin.columns, twin.halo = self.rows, self.columns, self.halo
+        twin.block = self.block.astype(dtype)
+        return twin
 
     @classmethod
     def from_global(cls, comm, offsets, m: sp.csr_matrix) -> "_Coupling":
@@ -221,6 +235,11 @@ def _factored(gathered: sp.csr_matrix, fill_limit: float | None = None):
     return lu.solve
 
 
+def _rounded(m: CSR, dtype) -> CSR:
+    """m with its values in ``dtype`` (m itself where they are already)."""
+    return m if m.data.dtype == dtype else m._replace(data=m.data.astype(dtype))
+
+
 def _any(comm, flag: bool) -> bool:
     """Whether ``flag`` holds on any rank (so that every rank decides alike)."""
     from mpi4py import MPI
@@ -234,8 +253,9 @@ class DistributedHierarchy:
     gathered coarsest level's solver."""
 
     def __init__(self, comm, block: sp.csr_matrix, off: sp.csr_matrix,
-                 gather_rows: int | None = None):
+                 gather_rows: int | None = None, precision=np.float64):
         self.comm = comm
+        self.precision = precision  # of the cycle (CG, in linalg, stays float64)
         gather_rows = GATHER_ROWS if gather_rows is None else gather_rows
         n = block.shape[0]
         if _any(comm, n == 0):
@@ -268,16 +288,16 @@ class DistributedHierarchy:
             if last:
                 break
             if len(self.sizes) > 1:  # (the finest level smooths with today's matrix)
-                csr = CSR.from_scipy(a)
-                diag = np.zeros(a.shape[0])
+                csr = _rounded(CSR.from_scipy(a), precision)
+                diag = np.zeros(a.shape[0], precision)
                 _diagonal(csr.indptr, csr.indices, csr.data, diag)
                 if _any(comm, not np.all(diag > 0.0)):
                     raise np.linalg.LinAlgError("a coarse level has a non-positive diagonal")
                 self.blocks.append(csr)
                 self.diagonals.append(diag)
-                self.couplings.append(coupling)
-            self.P.append(CSR.from_scipy(p))
-            self.R.append(CSR.from_scipy(p.T.tocsr()))
+                self.couplings.append(coupling.rounded(precision))
+            self.P.append(_rounded(CSR.from_scipy(p), precision))
+            self.R.append(_rounded(CSR.from_scipy(p.T.tocsr()), precision))
             # The next level: P_i^T A_ii P_i here, and P_i^T A_ij P_j with P_j's rows from
             # their owners.
             coarse_offsets = _offsets(comm, p.shape[1])
@@ -302,8 +322,7 @@ class DistributedHierarchy:
                 self.coarse_solve = _factored(gathered)
             else:
                 coarse_matrix = CSR.from_scipy(gathered)
-                # float64, as the rest of this cycle (the one-process default is float32)
-                self.coarse_solve = Hierarchy.build(gathered, precision=np.float64
+                self.coarse_solve = Hierarchy.build(gathered, precision=precision
                                                     ).preconditioner(coarse_matrix)
         self.coarse_offsets = offsets
 
@@ -315,27 +334,31 @@ class DistributedHierarchy:
 
         comm = self.comm
         depth = self.depth
-        diag0 = np.zeros(block.size)
+        low = self.precision
+        block = _rounded(block, low)  # today's finest level, rounded once for this solve
+        diag0 = np.zeros(block.size, low)
         _diagonal(block.indptr, block.indices, block.data, diag0)
         if _any(comm, not np.all(diag0 > 0.0)):
             raise np.linalg.LinAlgError("a row without a positive diagonal")
         blocks = [block] + self.blocks[1:]
         diagonals = [diag0] + self.diagonals[1:]
-        couplings = [finest] + self.couplings[1:]
+        couplings = [finest.rounded(low)] + self.couplings[1:]
         sizes = self.sizes
         coarse = self.coarse_offsets
         counts = np.diff(coarse)
-        gathered = np.empty(int(coarse[-1]))
+        gathered = np.empty(int(coarse[-1]), low)
+        kind = MPI.FLOAT if low == np.float32 else MPI.DOUBLE
         coarse_solve = self.coarse_solve
-        frozen = [np.empty(m) for m in sizes[:-1]]
-        rhs = [np.empty(m) for m in sizes[:-1]]
-        b = [None] + [np.empty(m) for m in sizes[1:]]
-        x = [np.empty(m) for m in sizes]
-        res = [np.empty(m) for m in sizes]
+        frozen = [np.empty(m, low) for m in sizes[:-1]]
+        rhs = [np.empty(m, low) for m in sizes[:-1]]
+        b = [np.empty(m, low) for m in sizes]
+        x = [np.empty(m, low) for m in sizes]
+        res = [np.empty(m, low) for m in sizes]
+        z = np.empty(sizes[0])
         mine = slice(int(coarse[comm.rank]), int(coarse[comm.rank + 1]))
 
         def apply(r: np.ndarray) -> np.ndarray:
-            b[0] = np.ascontiguousarray(r, dtype=np.float64)
+            b[0][:] = r  # rounded to the cycle's precision
             for k in range(depth - 1):  # down: pre-smooth from zero, restrict the residual
                 a = blocks[k]
                 _forward_sweep_from_zero(a.indptr, a.indices, a.data, diagonals[k], x[k], b[k])
@@ -343,7 +366,7 @@ class DistributedHierarchy:
                 couplings[k].subtract(x[k], res[k])
                 rk = self.R[k]
                 _matvec(rk.indptr, rk.indices, rk.data, res[k], b[k + 1])
-            comm.Allgatherv(b[depth - 1], [gathered, (counts, coarse[:-1]), MPI.DOUBLE])
+            comm.Allgatherv(b[depth - 1], [gathered, (counts, coarse[:-1]), kind])
             x[depth - 1][:] = coarse_solve(gathered)[mine]
             for k in range(depth - 2, -1, -1):  # up: prolong, then post-smooth backwards
                 pk = self.P[k]
@@ -354,6 +377,7 @@ class DistributedHierarchy:
                 a = blocks[k]
                 _hybrid_gauss_seidel(a.indptr, a.indices, a.data, diagonals[k], x[k], rhs[k],
                                      frozen[k], True)
-            return x[0]
+            z[:] = x[0]
+            return z
 
         return apply

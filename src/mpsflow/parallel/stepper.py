@@ -103,7 +103,8 @@ class DistributedStepper:
         self.solver = linalg.DistributedSolver(comm, case.solver.mpi_method, case.solver.rtol,
                                                case.solver.max_iterations,
                                                case.solver.reuse_steps,
-                                               case.solver.mpi_gather_rows)
+                                               case.solver.mpi_gather_rows,
+                                               case.solver.cycle_precision)
         self.pressure_solver = SimpleNamespace(multigrid=self.solver)  # (its build count)
         self.step_index = 0
         self.time = 0.0

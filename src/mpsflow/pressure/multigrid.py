@@ -11,8 +11,8 @@ costs iterations, and :class:`ReusedMultigrid` decides when to rebuild it.
 
 The V-cycle runs entirely in Numba: pre-smoothing by one forward, post-smoothing by one backward
 Gauss-Seidel sweep (so the cycle is symmetric), Galerkin coarse operators from PyAMG, and a
-dense Cholesky solve on the coarsest level. The cycle works in single precision
-(:data:`PRECONDITIONER_DTYPE`), CG in double precision: see the note there. Gauss-Seidel is applied in fixed blocks of rows,
+dense Cholesky solve on the coarsest level. CG works in double precision; the cycle in double
+or, with ``solver.cycle_precision = "float32"``, single precision (see :data:`CYCLE_PRECISIONS`). Gauss-Seidel is applied in fixed blocks of rows,
 each block sweeping with the values of the other blocks frozen at the start of the sweep
 ("hybrid" Gauss-Seidel); the blocks depend only on the level's size, never on the thread
 count, so the solution is bit-identical for any number of threads. Dot products are summed
@@ -32,8 +32,8 @@ from ..operators import TEAMS, kernel, team_first
 
 PARALLEL = False  # each variant of a kernel sees its own value (see operators.Kernel)
 
-# The precision of the V-cycle: the hierarchy's values, its work vectors and a copy of the
-# current matrix's values that the finest level smooths with. CG itself (its products,
+# The precision of the V-cycle (solver.cycle_precision): the hierarchy's values, its work
+# vectors and a copy of the current matrix's values that the finest level smooths with. CG itself (its products,
 # residuals, updates and the convergence test) stays in float64, so the tolerance is met by the
 # float64 residual of the float64 system. The preconditioner only has to approximate A^-1:
 # the round-off of a single-precision cycle (about 1e-7 of its output) is far smaller than the
@@ -47,7 +47,11 @@ PARALLEL = False  # each variant of a kernel sees its own value (see operators.K
 # and the rounded copy of the current matrix adds about as much back. The cycle in float32 is
 # symmetric to round-off only; CG's breakdown checks and the rebuild-and-repeat of a failed
 # solve (ReusedMultigrid) cover what that could cost.
-PRECONDITIONER_DTYPE = np.float32
+# float64 stays the default because the pressures differ from the float64 cycle's by about
+# 1e-12 of their largest value, which a free-surface flow amplifies into another splash, and
+# the documented runs (docs/, made with float64) would then no longer be what a fresh run
+# prints on this machine.
+CYCLE_PRECISIONS = {"float64": np.float64, "float32": np.float32}
 
 # Rows per Gauss-Seidel / reduction block (at most MAX_BLOCKS blocks per vector).
 _BLOCK_ROWS = 512
@@ -355,7 +359,7 @@ def _pcg(ptr, idx, val, b, x, rtol, max_iterations, h_int, h_val, offsets, lower
 
     The products and vectors of CG are float64; the V-cycle smooths with ``low_val`` (at least
     nnz long), the matrix's values rounded to the hierarchy's precision (see
-    PRECONDITIONER_DTYPE), with the low_* vectors of that precision."""
+    CYCLE_PRECISIONS), with the low_* vectors of that precision."""
     norm_b = np.sqrt(_dot(b, b))
     if norm_b == 0.0:
         for i in range(x.shape[0]):
@@ -532,9 +536,9 @@ class Hierarchy:
 
     @classmethod
     def build(cls, matrix: sp.csr_matrix, max_coarse: int = 64,
-              precision=PRECONDITIONER_DTYPE) -> "Hierarchy":
-        """The hierarchy of ``matrix``, its V-cycle in ``precision`` (float32 by default;
-        the distributed solver keeps float64, see mpsflow.parallel.multigrid)."""
+              precision=np.float64) -> "Hierarchy":
+        """The hierarchy of ``matrix``, its V-cycle in ``precision`` (a value of
+        CYCLE_PRECISIONS)."""
         # Classical strength, RS splitting and interpolation draw no random numbers, so the
         # hierarchy depends on the matrix alone (a resumed run rebuilds the same one).
         a = matrix.to_scipy() if isinstance(matrix, CSR) else sp.csr_matrix(matrix)
@@ -651,8 +655,9 @@ class ReusedMultigrid:
     bit for bit.
     """
 
-    def __init__(self, reuse_steps: int = 100):
+    def __init__(self, reuse_steps: int = 100, precision=np.float64):
         self.reuse_steps = int(reuse_steps)
+        self.precision = precision  # of the V-cycle (CYCLE_PRECISIONS)
         self.hierarchy: Hierarchy | None = None
         self.age = 0
         self.fresh_iterations = 0
@@ -671,7 +676,7 @@ class ReusedMultigrid:
     def adopt(self, matrix, counters: dict[str, int]) -> None:
         """Rebuild the hierarchy from the matrix it was built from and take the policy's
         counters: a resumed run then continues exactly as the uninterrupted one."""
-        self.hierarchy = Hierarchy.build(_csr_parts(matrix))
+        self.hierarchy = Hierarchy.build(_csr_parts(matrix), precision=self.precision)
         for key, value in counters.items():
             if key in self.counters():  # (an MPI run's checkpoint holds cg-amg's gather_rows)
                 setattr(self, key, int(value))
@@ -696,7 +701,7 @@ class ReusedMultigrid:
 
     def _fresh_solve(self, matrix, b, x0, rtol, max_iterations):
         self.hierarchy = None  # free the old hierarchy before the new one is built
-        self.hierarchy = Hierarchy.build(matrix)
+        self.hierarchy = Hierarchy.build(matrix, precision=self.precision)
         self.builds += 1
         self.built = True
         x, it = self.hierarchy.solve(matrix, b, x0, rtol, max_iterations)

@@ -19,7 +19,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..errors import PressureSolveError
-from .multigrid import CSR, Hierarchy, ReusedMultigrid, relative_residual
+from .multigrid import CSR, CYCLE_PRECISIONS, Hierarchy, ReusedMultigrid, relative_residual
 
 
 @dataclass
@@ -112,11 +112,13 @@ class PressureSolver:
     directly and keeps its multigrid hierarchy from one step to the next
     (``solver.reuse_steps``)."""
 
-    def __init__(self, method: str, rtol: float, max_iterations: int, reuse_steps: int = 100):
+    def __init__(self, method: str, rtol: float, max_iterations: int, reuse_steps: int = 100,
+                 cycle_precision: str = "float64"):
         self.method = method
         self.rtol = rtol
         self.max_iterations = max_iterations
-        self.multigrid = ReusedMultigrid(reuse_steps) if method == "cg-amg" else None
+        self.multigrid = (ReusedMultigrid(reuse_steps, CYCLE_PRECISIONS[cycle_precision])
+                          if method == "cg-amg" else None)
 
     def reset(self) -> None:
         """Forget reusable state: the next solve starts as a freshly started run would."""

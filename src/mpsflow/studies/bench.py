@@ -86,6 +86,8 @@ def mpi_benchmark_setup(args, tool: str) -> tuple[str, str, dict]:
         sys.exit(f"{tool}: no mpiexec found (pip install \"mpsflow[mpi]\")")
     name, overrides = case_overrides(args.size)
     overrides["solver.mpi_method"] = args.method
+    if getattr(args, "precision", None):  # solver.cycle_precision, on every rank count
+        overrides["solver.cycle_precision"] = args.precision
     return mpiexec, name, overrides
 
 
