@@ -195,7 +195,9 @@ def test_coarse_wave_maker_period(tmp_path):
 
 # Heights the scheme does not match at a level that resolves them (docs/wave-flume.md, "What
 # is not matched"): reported as expected failures, still scored against the tolerance.
-KNOWN_HEIGHT_MISSES = {"wave-flume-long"}  # medium: 11.1 % low at 6.6 l0 (2026-12-24)
+# None since the cases run `consistent`: medium 7.0 % and 1.4 % low; with khayyer-gotoh and
+# the standard Laplacian, wave-flume-long's medium height was 11.1 % low (2026-12-24).
+KNOWN_HEIGHT_MISSES: set[str] = set()
 
 
 @pytest.fixture(scope="module", params=CASES)

@@ -456,7 +456,7 @@ def rest_noise(directory: Path, case: CaseConfig, start: float = 1.0) -> dict[st
 # coarse flume with the paddle at rest for 3 s with the case's scheme (None) and other presets.
 DOC_LEVELS = {"coarse": 1, "medium": 2}
 DOC_FRAME_INTERVAL = 0.1
-REST_PRESETS = (None, "consistent", "textbook", "truncation-aware", "tanaka-masunaga")
+REST_PRESETS = (None, "khayyer-gotoh", "textbook", "truncation-aware", "tanaka-masunaga")
 REST_END_TIME = 3.0
 
 
@@ -519,7 +519,7 @@ def doc_tables(out: Path, planned: list | None = None) -> dict[str, str]:
         case, directory = run.case, run.directory
         if run.point["case"] == "rest":
             label = (f"`{run.point['level']}`" if run.point["level"] != "case-scheme"
-                     else f"the case's (`{case.scheme.preset}`, standard Laplacian)")
+                     else f"the case's (`{case.scheme.preset}`)")
             end = float(read_instruments(directory)["time"][-1])
             if end < REST_END_TIME - 0.5 * case.time.dt:
                 failure = directory / "failure.txt"
