@@ -32,10 +32,16 @@ def solver(a, h, dtype):
     n = a.size
     cg = tuple(np.zeros(n) for _ in range(4))
     low = tuple(np.zeros(n, dtype) for _ in range(5))
-    low_val = np.empty(a.data.size, dtype)
+    buffer = np.empty(a.data.size, dtype)
 
     def solve(b):
         x = np.zeros_like(b)
+        # the matrix's values in the cycle's precision, as Hierarchy.solve hands them over
+        # (a.data itself in float64, rounded in each solve in float32)
+        low_val = a.data
+        if dtype != np.float64:
+            np.copyto(buffer, a.data, casting="same_kind")
+            low_val = buffer
         it = mg._pcg(a.indptr, a.indices, a.data, b, x, 1e-8, 500, h.h_int, h_val, h.offsets,
                      h.lower, work, *cg, *low, low_val)
         return x, int(it)

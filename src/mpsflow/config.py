@@ -289,9 +289,10 @@ class SolverSettings(_Section):
     cycle_precision: Literal["float64", "float32"] = Field(
         "float64", description="cg-amg (one process and MPI's built-in cg-amg, cg-block-amg): "
         "the precision of the multigrid V-cycle; CG, its residual and the tolerance stay "
-        "float64. float32 streams half the bytes: the same iterations, 1.05-1.2x faster "
-        "solves from 50,000 particles on (docs/speed.md, 'The V-cycle in single precision'); "
-        "the pressures then differ by round-off, which a free-surface flow amplifies")
+        "float64. float32 streams half the bytes: the same iterations, solves 1.04-1.2x "
+        "faster from 54,000 to a million rows (docs/speed.md, 'The V-cycle in single "
+        "precision'); the pressures then differ by round-off, which a free-surface flow "
+        "amplifies")
     mpi_gather_rows: Annotated[int, Field(ge=0)] = Field(
         20_000, description="cg-amg over MPI ranks: a level of at most this many rows (all "
         "ranks together) where the rows coupled across the cuts are a large share of a rank's "

@@ -12,11 +12,12 @@ costs iterations, and :class:`ReusedMultigrid` decides when to rebuild it.
 The V-cycle runs entirely in Numba: pre-smoothing by one forward, post-smoothing by one backward
 Gauss-Seidel sweep (so the cycle is symmetric), Galerkin coarse operators from PyAMG, and a
 dense Cholesky solve on the coarsest level. CG works in double precision; the cycle in double
-or, with ``solver.cycle_precision = "float32"``, single precision (see :data:`CYCLE_PRECISIONS`). Gauss-Seidel is applied in fixed blocks of rows,
-each block sweeping with the values of the other blocks frozen at the start of the sweep
-("hybrid" Gauss-Seidel); the blocks depend only on the level's size, never on the thread
-count, so the solution is bit-identical for any number of threads. Dot products are summed
-in the same fixed blocks for the same reason.
+or, with ``solver.cycle_precision = "float32"``, single precision (see
+:data:`CYCLE_PRECISIONS`). Gauss-Seidel is applied in fixed blocks of rows, each block sweeping
+with the values of the other blocks frozen at the start of the sweep ("hybrid" Gauss-Seidel);
+the blocks depend only on the level's size, never on the thread count, so the solution is
+bit-identical for any number of threads. Dot products are summed in the same fixed blocks for
+the same reason.
 """
 
 from __future__ import annotations
@@ -32,25 +33,25 @@ from ..operators import TEAMS, kernel, team_first
 
 PARALLEL = False  # each variant of a kernel sees its own value (see operators.Kernel)
 
-# The precision of the V-cycle (solver.cycle_precision): the hierarchy's values, its work
-# vectors and a copy of the current matrix's values that the finest level smooths with. CG itself (its products,
-# residuals, updates and the convergence test) stays in float64, so the tolerance is met by the
-# float64 residual of the float64 system. The preconditioner only has to approximate A^-1:
-# the round-off of a single-precision cycle (about 1e-7 of its output) is far smaller than the
-# error one V-cycle leaves (it reduces the error by a factor of order 0.1). The cycle is
-# memory-bound: its loops stream the matrix entries (4-byte index and value
-# instead of 4 + 8 bytes) and gather vector entries (half the cache lines). On the captured
-# PPEs of the benchmark sizes (benchmarks/mixed_precision_vcycle.py, 1 thread) the solve to
-# 1e-8 took the same iterations, its float64 residual agreed to three digits and the
-# solution to 1e-11 of its largest value, in less time at every size (docs/speed.md, "The
-# V-cycle in single precision"). Memory is about even: the stored values take half the bytes,
-# and the rounded copy of the current matrix adds about as much back. The cycle in float32 is
-# symmetric to round-off only; CG's breakdown checks and the rebuild-and-repeat of a failed
-# solve (ReusedMultigrid) cover what that could cost.
-# float64 stays the default because the pressures differ from the float64 cycle's by about
-# 1e-12 of their largest value, which a free-surface flow amplifies into another splash, and
-# the documented runs (docs/, made with float64) would then no longer be what a fresh run
-# prints on this machine.
+# The precision of the V-cycle (solver.cycle_precision): the hierarchy's values, its work vectors
+# and, in float32, a rounded copy of the current matrix's values that the finest level smooths
+# with. CG itself (its products, residuals, updates and the convergence test) stays in float64, so
+# the tolerance is met by the float64 residual of the float64 system. The preconditioner only has
+# to approximate A^-1: the round-off of a single-precision cycle (about 1e-7 of its output) is far
+# smaller than the error one V-cycle leaves (it reduces the error by a factor of order 0.1). The
+# cycle is memory-bound: its loops stream the matrix entries (4-byte index and value instead of 4
+# + 8 bytes) and gather vector entries (half the cache lines). On the captured PPEs of the
+# benchmark sizes (benchmarks/mixed_precision_vcycle.py, 1 thread) the solve to 1e-8 took the same
+# iterations, its float64 residual agreed to three digits and the solution to 1e-11 of its largest
+# value, in less time at every size (docs/speed.md, "The V-cycle in single precision"). Memory is
+# about even: the stored values take half the bytes, and the rounded copy of the current matrix
+# adds about as much back. The cycle in float32 is symmetric to round-off only; CG's breakdown
+# checks and the rebuild-and-repeat of a failed solve (ReusedMultigrid) cover what that could
+# cost.
+# float64 stays the default because the pressures differ from the float64 cycle's by about 1e-12
+# of their largest value, which a free-surface flow amplifies into another splash, and the
+# documented runs (docs/, made with float64) would then no longer be what a fresh run prints on
+# this machine.
 CYCLE_PRECISIONS = {"float64": np.float64, "float32": np.float32}
 
 # Rows per Gauss-Seidel / reduction block (at most MAX_BLOCKS blocks per vector).
@@ -341,24 +342,14 @@ def _precondition(ptr, idx, low_val, low_diag, low_scratch, low_frozen, h_int, h
         z[i] = low_z[i]
 
 
-@nb.njit(cache=True)
-def _round_values(val, low_val):
-    """low_val[:nnz] = val in the cycle's precision; returns that view."""
-    n = val.shape[0]
-    out = low_val[:n]
-    for m in range(n):
-        out[m] = val[m]
-    return out
-
-
 @kernel
 def _pcg(ptr, idx, val, b, x, rtol, max_iterations, h_int, h_val, offsets, lower, work, r, z,
          p, q, low_diag, low_frozen, low_r, low_z, low_scratch, low_val):
     """Preconditioned CG from the start vector x (overwritten). Returns the iteration count,
     or -1 when ``max_iterations`` pass without reaching ||r|| <= rtol ||b||.
 
-    The products and vectors of CG are float64; the V-cycle smooths with ``low_val`` (at least
-    nnz long), the matrix's values rounded to the hierarchy's precision (see
+    The products and vectors of CG are float64; the V-cycle smooths with ``low_val``, the
+    matrix's values in the hierarchy's precision (``val`` itself in float64; see
     CYCLE_PRECISIONS), with the low_* vectors of that precision."""
     norm_b = np.sqrt(_dot(b, b))
     if norm_b == 0.0:
@@ -369,12 +360,11 @@ def _pcg(ptr, idx, val, b, x, rtol, max_iterations, h_int, h_val, offsets, lower
     _residual(ptr, idx, val, x, b, r)
     if np.sqrt(_dot(r, r)) <= target:
         return 0
-    cycle_val = _round_values(val, low_val)
-    _diagonal(ptr, idx, cycle_val, low_diag)
+    _diagonal(ptr, idx, low_val, low_diag)
     for i in range(low_diag.shape[0]):
         if not low_diag[i] > 0.0:  # a row without a positive diagonal: Gauss-Seidel cannot
             return -1              # smooth it (and would divide by zero); the solve fails
-    _precondition(ptr, idx, cycle_val, low_diag, low_scratch, low_frozen, h_int, h_val, offsets,
+    _precondition(ptr, idx, low_val, low_diag, low_scratch, low_frozen, h_int, h_val, offsets,
                   lower, work, r, z, low_r, low_z)
     for i in range(p.shape[0]):
         p[i] = z[i]
@@ -392,7 +382,7 @@ def _pcg(ptr, idx, val, b, x, rtol, max_iterations, h_int, h_val, offsets, lower
             r[i] -= alpha * q[i]
         if np.sqrt(_dot(r, r)) <= target:
             return it
-        _precondition(ptr, idx, cycle_val, low_diag, low_scratch, low_frozen, h_int, h_val,
+        _precondition(ptr, idx, low_val, low_diag, low_scratch, low_frozen, h_int, h_val,
                       offsets, lower, work, r, z, low_r, low_z)
         rz_new = _dot(r, z)
         if not rz_new > 0.0:  # breakdown (r z = 0 before convergence): never divide by it
@@ -522,7 +512,7 @@ class Hierarchy:
     vectors."""
 
     h_int: tuple  # A indptr, A indices, P indptr, P indices, R indptr, R indices (uint32)
-    h_val: tuple  # A values, P values, R values, A diagonals (PRECONDITIONER_DTYPE)
+    h_val: tuple  # A values, P values, R values, A diagonals (in the cycle's precision)
     offsets: np.ndarray
     lower: np.ndarray  # Cholesky factor of the coarsest matrix (float64)
     work: np.ndarray  # (4, coarse rows): x, b, r and frozen values of the coarse levels
@@ -531,7 +521,7 @@ class Hierarchy:
     vectors: tuple
     size: int
     levels: int
-    # the current matrix's values rounded for the cycle (grown to the largest nnz seen)
+    # float32 cycle: the current matrix's values rounded (grown to the largest nnz seen)
     low_values: np.ndarray = None
 
     @classmethod
@@ -593,11 +583,15 @@ class Hierarchy:
                    + tuple(np.zeros(n0, low) for _ in range(5)), size=n0, levels=nlev)
 
     def _rounded(self, val: np.ndarray) -> np.ndarray:
-        """A buffer of at least val's length in the cycle's precision (kept between solves:
-        the matrix's entry count changes a little from step to step)."""
-        if self.low_values is None or self.low_values.shape[0] < val.shape[0]:
-            self.low_values = np.empty(val.shape[0] + val.shape[0] // 8, self.work.dtype)
-        return self.low_values
+        """val in the cycle's precision: val itself in float64; else rounded into a buffer
+        kept between solves (the matrix's entry count changes a little from step to step)."""
+        if val.dtype == self.work.dtype:
+            return val
+        n = val.shape[0]
+        if self.low_values is None or self.low_values.shape[0] < n:
+            self.low_values = np.empty(n + n // 8, self.work.dtype)
+        np.copyto(self.low_values[:n], val, casting="same_kind")
+        return self.low_values[:n]
 
     def preconditioner(self, matrix: CSR | sp.csr_matrix):
         """z = M^-1 r, one V-cycle of this hierarchy smoothed on ``matrix`` at the finest level
@@ -605,7 +599,8 @@ class Hierarchy:
         distributed solve (:mod:`mpsflow.parallel.linalg`)."""
         ptr, idx, val = _csr_parts(matrix)
         diag, frozen, low_r, low_z, scratch = self.vectors[4:]
-        low_val = val.astype(self.work.dtype)  # fixed for the preconditioner's lifetime
+        low_val = (val if val.dtype == self.work.dtype  # fixed for the preconditioner's life
+                   else val.astype(self.work.dtype))
         _diagonal(ptr, idx, low_val, diag)
         if not np.all(diag > 0.0):
             raise np.linalg.LinAlgError("a row without a positive diagonal")
