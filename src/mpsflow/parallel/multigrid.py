@@ -98,9 +98,7 @@ class IndexHalo:
 
     def fetch(self, x: np.ndarray) -> np.ndarray:
         """The values in x's dtype (float64 or float32)."""
-        from mpi4py import MPI
-
-        kind = MPI.FLOAT if x.dtype == np.float32 else MPI.DOUBLE
+        kind = _mpi_type(x.dtype)
         send = self._send.get(x.dtype)
         if send is None:
             send = self._send[x.dtype] = np.empty(self.send_index.shape[0], x.dtype)
@@ -235,6 +233,13 @@ def _factored(gathered: sp.csr_matrix, fill_limit: float | None = None):
     return lu.solve
 
 
+def _mpi_type(dtype):
+    """The MPI datatype of a float32 or float64 buffer."""
+    from mpi4py import MPI
+
+    return MPI.FLOAT if np.dtype(dtype) == np.float32 else MPI.DOUBLE
+
+
 def _rounded(m: CSR, dtype) -> CSR:
     """m with its values in ``dtype`` (m itself where they are already)."""
     return m if m.data.dtype == dtype else m._replace(data=m.data.astype(dtype))
@@ -330,8 +335,6 @@ class DistributedHierarchy:
         """z = M^-1 r, one V-cycle whose finest level smooths with today's block and
         couplings ``finest`` (the coarse levels are those of the build, as on one process).
         The z returned is valid until the next call."""
-        from mpi4py import MPI
-
         comm = self.comm
         depth = self.depth
         low = self.precision
@@ -347,7 +350,7 @@ class DistributedHierarchy:
         coarse = self.coarse_offsets
         counts = np.diff(coarse)
         gathered = np.empty(int(coarse[-1]), low)
-        kind = MPI.FLOAT if low == np.float32 else MPI.DOUBLE
+        kind = _mpi_type(low)
         coarse_solve = self.coarse_solve
         frozen = [np.empty(m, low) for m in sizes[:-1]]
         rhs = [np.empty(m, low) for m in sizes[:-1]]
