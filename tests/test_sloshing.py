@@ -255,22 +255,30 @@ def test_scored_comparison_rows_phase_and_free_period(coarse_validation):
         "forced-harmonic phase error [rad]", "free-oscillation period rel. error"]
     assert [f.name for f in figures] == ["sloshing_eta.png", "sloshing_free.png"]
     assert rows["forced-harmonic phase error [rad]"]["passed"]
-    period = rows["free-oscillation period rel. error"]
-    assert abs(period["value"]) < 0.05, period  # a regression, beyond the known miss below
-    if not period["passed"]:
-        pytest.xfail(f"free period {period['value']:+.2%} misses 3 % at the coarse level "
-                     "(-3.2 % in the 2026-12-24 run, docs/sloshing.md; round-off decides "
-                     "the side of the tolerance)")
+    # +1.3 % in the 2026-12-24 run (docs/sloshing.md), well inside 3 %
+    assert rows["free-oscillation period rel. error"]["passed"], rows
 
 
 @pytest.mark.slow
 @FULL_ONLY
-@pytest.mark.xfail(strict=True, reason="not matched at the coarse level (docs/sloshing.md): "
-                   "eta RMS error 0.028 m > 0.025 m, forced amplitude +21 % > 15 %")
 def test_scored_comparison_elevation_rms_and_forced_amplitude(coarse_validation):
+    """Both lie at their tolerance at the coarse level (2026-12-24: RMS 0.0248 m against
+    0.025, amplitude +15.1 % against 15 %), so round-off decides their side of it. Held here:
+    the RMS no worse than linear potential theory's against the record at this level's
+    interior length (0.0265 m at L = 1.72 m: the model must not lose to a theory without
+    damping) and the amplitude below the previous scheme's +20.7 % (a regression); a miss of
+    the 15 % is reported as an expected failure."""
     rows, _, _ = coarse_validation
-    assert rows["eta RMS error vs Faltinsen 2000 [m]"]["passed"]
-    assert rows["forced-harmonic amplitude rel. error"]["passed"]
+    rms = rows["eta RMS error vs Faltinsen 2000 [m]"]
+    amplitude = rows["forced-harmonic amplitude rel. error"]
+    t, eta, _ = S.faltinsen_record()
+    theory = S.linear_elevation(t, S.GAUGE_OFFSET, 1.72, 0.6, G)
+    theory_rms = float(np.sqrt(np.mean((theory - eta) ** 2)))  # 0.0265 m
+    assert rms["value"] <= theory_rms, (rms, theory_rms)
+    assert abs(amplitude["value"]) < 0.207, amplitude
+    if not (rms["passed"] and amplitude["passed"]):
+        pytest.xfail(f"coarse level: eta RMS {rms['value']:.4f} m (0.025), forced amplitude "
+                     f"{amplitude['value']:+.1%} (15 %), docs/sloshing.md")
 
 
 def test_doc_tables_mark_each_level_against_its_tolerance(tmp_path, monkeypatch):
@@ -278,9 +286,16 @@ def test_doc_tables_mark_each_level_against_its_tolerance(tmp_path, monkeypatch)
     level, the sign of each error kept, FAIL exactly where |error| exceeds the tolerance (the
     verdicts of the check's own score)."""
     planned = S.doc_runs(tmp_path)
-    assert [r.name for r in planned] == ["coarse", "medium", "gradient-minimum-pressure",
-                                         "gradient-corrected"]
+    assert [r.name for r in planned] == ["coarse", "medium", "scheme-dam-break",
+                                         "scheme-dam-break-gc", "scheme-consistent"]
     assert [r.case.particles.spacing for r in planned[:2]] == [0.02, 0.01]
+    # each choice runs the scheme it is named after, and the chosen one is the case's own
+    schemes = {r.name: r.case.scheme for r in planned[2:]}
+    assert schemes["scheme-dam-break"].gradient == "minimum-pressure"
+    assert schemes["scheme-dam-break-gc"].gradient == "corrected"
+    assert schemes["scheme-dam-break"].relaxation == schemes["scheme-dam-break-gc"].relaxation == 1.0
+    assert schemes["scheme-consistent"] == load_case("sloshing-free").scheme
+    assert planned[0].case.scheme == load_case("sloshing").scheme
     forced = {0.02: dict(rms_error=0.024, amp_error=-0.2), 0.01: dict(rms_error=0.026,
                                                                        amp_error=0.1)}
 
@@ -299,7 +314,7 @@ def test_doc_tables_mark_each_level_against_its_tolerance(tmp_path, monkeypatch)
     monkeypatch.setattr(S, "forced_metrics", fake_forced)
     monkeypatch.setattr(S, "free_metrics", fake_free)
     monkeypatch.setattr(S, "read_instruments", lambda d: {"free_eta": np.zeros(1)})
-    monkeypatch.setattr(S, "gradient_choice_row", lambda d: dict(
+    monkeypatch.setattr(S, "scheme_choice_row", lambda d: dict(
         X0=-0.018, max=0.019, t_max=0.81, min=-0.014, t_min=1.66, kept=0.8))
     tables = S.doc_tables(tmp_path, planned)
     rows = {line.split(" | ")[0].lstrip("| "): line.split(" | ")
@@ -311,5 +326,6 @@ def test_doc_tables_mark_each_level_against_its_tolerance(tmp_path, monkeypatch)
     assert rows["free-oscillation period rel. error (gauge fit, 10 s)"][-1].rstrip(" |") \
         == "**FAIL**, pass"
     assert "| coarse | 0.02 | 1.72 | 0.001 |" in tables["sloshing-runs"]
-    choice = tables["sloshing-gradient-choice"].splitlines()
-    assert len(choice) == 4 and "80 %" in choice[-1] and "corrected" in choice[-1]
+    choice = tables["sloshing-scheme-choice"].splitlines()
+    assert len(choice) == 5 and "80 %" in choice[-1] and "consistent" in choice[-1]
+    assert "(chosen)" in choice[-1] and "corrected" in choice[-2]

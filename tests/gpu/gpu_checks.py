@@ -18,6 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from mpsflow.config import load_case
+from mpsflow.studies.sloshing import SCHEME_CHOICES
+
+_preset, _keys = SCHEME_CHOICES["dam-break-gc"]
+_GC_DAM_BREAK_SCHEME = {"scheme.preset": _preset, **_keys}
 
 # Small cases the simulator runs in about a second (2D) or five (3D) a step: the paper's dam
 # break at l0 = 5 cm (258 particles) and its 3D form in a smaller tank (1,236 particles).
@@ -247,8 +251,11 @@ def main() -> None:
             **DAM_BREAK[1], "scheme.source_term": "tanaka-masunaga", "scheme.relaxation": 0.01,
             "scheme.compressibility": 0.45e-9, "scheme.surface_detection": "neighbour-count",
             "scheme.gradient": "symmetric"}, 3),
-        # A moving wall: the sloshing tank, with its case's corrected (GC) gradient.
-        "sloshing": lambda: compare("sloshing", {"particles.spacing": 0.05}, 5),
+        # A moving wall: the sloshing tank, under the dam-break scheme with the corrected
+        # (GC) gradient (its case's scheme until 2026-12-24; the case's `consistent` preset
+        # is CPU-only).
+        "sloshing": lambda: compare("sloshing", {"particles.spacing": 0.05,
+                                                 **_GC_DAM_BREAK_SCHEME}, 5),
         # GC with P_i as reference (the 3D forms: gradients_3d).
         "corrected_difference": lambda: compare("dam-break", {
             **DAM_BREAK[1], "scheme.gradient": "corrected-difference"}, 3),

@@ -611,11 +611,11 @@ TARGETS: dict[str, Target] = {t.name: t for t in [
     Target("sloshing", "python -m mpsflow.studies.docs --only sloshing (the sloshing runs of "
            "mpsflow validate at the coarse and medium levels: studies.sloshing.doc_runs)",
            ("docs/sloshing.md",), _sloshing,
-           "40 min with wave-flume's runs on 2 workers (2026-12-24; the medium run 34 min)",
+           "42 min on 2 workers (2026-12-24, consistent preset: the medium run 41 min)",
            volatile=("wall time [s]",), files=("docs/figures/sloshing/",),
            blocks=(("docs/sloshing.md", "sloshing-runs"),
                    ("docs/sloshing.md", "sloshing-scores"),
-                   ("docs/sloshing.md", "sloshing-gradient-choice"))),
+                   ("docs/sloshing.md", "sloshing-scheme-choice"))),
     Target("wave-flume", "python -m mpsflow.studies.docs --only wave-flume (both flumes at the "
            "coarse and medium levels, frames every 0.1 s, and the coarse flume at rest per "
            "scheme: studies.wave_flume.doc_runs)", ("docs/wave-flume.md",), _wave_flume,

@@ -445,15 +445,27 @@ CHECK = ValidationCheck(name="sloshing", overrides=check_overrides, score=score,
 DOC_LEVELS = {"coarse": 1, "medium": 2}
 
 
-# The free oscillation that chose the case's gradient (docs/sloshing.md, "Why the GC
-# gradient"): sloshing-free at the coarse level for 1.8 s with each of these gradients.
-GRADIENT_CHOICES = ("minimum-pressure", "corrected")
-GRADIENT_RUN_TIME = 1.8
+# The free oscillation that chose the cases' scheme (docs/sloshing.md, "Why the consistent
+# preset"): sloshing-free at the coarse level for 1.8 s under each of these schemes, each a
+# preset (which replaces the case's scheme table, as --preset does) and the keys set on it.
+_DAM_BREAK_SCHEME = {"scheme.relaxation": 1.0, "scheme.compressibility": 0.0,
+                     "scheme.clamp_negative_pressure": True, "scheme.collision": True}
+SCHEME_CHOICES = {
+    "dam-break": ("standard", {**_DAM_BREAK_SCHEME, "scheme.gradient": "minimum-pressure"}),
+    "dam-break-gc": ("standard", {**_DAM_BREAK_SCHEME, "scheme.gradient": "corrected"}),
+    "consistent": ("consistent", {}),
+}
+SCHEME_LABELS = {
+    "dam-break": "dam-break scheme (`minimum-pressure` gradient)",
+    "dam-break-gc": "dam-break scheme with the `corrected` (GC) gradient (until 2026-12-24)",
+    "consistent": "`consistent` preset (chosen)",
+}
+CHOICE_RUN_TIME = 1.8
 
 
 def doc_runs(out: Path) -> list:
     """The planned runs of docs/sloshing.md: one per level under ``out/<level>``, and the free
-    oscillation per gradient under ``out/gradient-<name>``."""
+    oscillation per scheme choice under ``out/scheme-<name>``."""
     from ..config import load_case
     from .sweep import SweepCase
 
@@ -462,17 +474,16 @@ def doc_runs(out: Path) -> list:
                                                   **check_overrides(factor)}),
                       directory=Path(out) / level)
             for level, factor in DOC_LEVELS.items()]
-    for gradient in GRADIENT_CHOICES:
+    for name, (preset, keys) in SCHEME_CHOICES.items():
         case = load_case("sloshing-free", {"output.vtu": False, "output.figures": False,
-                                           "time.end_time": GRADIENT_RUN_TIME,
-                                           "output.interval": 0.01,
-                                           "scheme.gradient": gradient})
-        runs.append(SweepCase(name=f"gradient-{gradient}", point={"gradient": gradient},
-                              case=case, directory=Path(out) / f"gradient-{gradient}"))
+                                           "time.end_time": CHOICE_RUN_TIME,
+                                           "output.interval": 0.01, **keys}, preset=preset)
+        runs.append(SweepCase(name=f"scheme-{name}", point={"scheme": name},
+                              case=case, directory=Path(out) / f"scheme-{name}"))
     return runs
 
 
-def gradient_choice_row(directory: Path) -> dict[str, float]:
+def scheme_choice_row(directory: Path) -> dict[str, float]:
     """X(0), the first maximum of the centre of mass (t < 1.2 s) and the next minimum
     (t > 1.2 s) of a free-oscillation run, and the share of |X(0)| that minimum keeps."""
     t, X = centroid_record(directory)
@@ -542,20 +553,18 @@ def doc_tables(out: Path, planned: list | None = None) -> dict[str, str]:
                       rows)
     choice_rows = []
     for r in planned:
-        if "gradient" not in r.point:
+        if "scheme" not in r.point:
             continue
-        c = gradient_choice_row(r.directory)
-        label = {"minimum-pressure": "`minimum-pressure` (dam-break scheme)",
-                 "corrected": "`corrected` (GC, chosen)"}.get(r.point["gradient"],
-                                                              f"`{r.point['gradient']}`")
-        choice_rows.append([label, f"{1e3 * c['X0']:+.2f} mm",
+        c = scheme_choice_row(r.directory)
+        choice_rows.append([SCHEME_LABELS.get(r.point["scheme"], f"`{r.point['scheme']}`"),
+                            f"{1e3 * c['X0']:+.2f} mm",
                             f"{1e3 * c['max']:+.2f} mm at {c['t_max']:.2f} s",
                             f"{1e3 * c['min']:+.2f} mm at {c['t_min']:.2f} s",
                             f"{100 * c['kept']:.0f} %"])
-    choice = md_table(["gradient", "X(0)", "first maximum", "next minimum",
+    choice = md_table(["scheme", "X(0)", "first maximum", "next minimum",
                        "amplitude kept after one period"], choice_rows)
     return {"sloshing-runs": runs_table.strip("\n"), "sloshing-scores": scores.strip("\n"),
-            "sloshing-gradient-choice": choice.strip("\n")}
+            "sloshing-scheme-choice": choice.strip("\n")}
 
 
 def main(argv: list[str] | None = None) -> int:
