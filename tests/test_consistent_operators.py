@@ -216,6 +216,106 @@ def test_extrapolated_wall_pressure_is_hydrostatic_and_never_negative():
     assert (out2[below] > out[below]).all()  # a wall left of the fluid pushed to +x
 
 
+def _corner(rho=1000.0, g=9.81):
+    """Two wall columns left of a hydrostatic fluid whose top row (y = H) is the free surface
+    at P = 0; the walls rise above it. Returns pos, kind, the fluid's P, the head, the corner
+    particle (first fluid column, top row)."""
+    pos = _block(8, 14)
+    kind = np.where(pos[:, 0] < 1.5 * L0, WALL, FLUID).astype(np.int8)
+    H = 9.0 * L0
+    keep = (kind == WALL) | (pos[:, 1] < H + 0.5 * L0)
+    pos, kind = np.ascontiguousarray(pos[keep]), kind[keep]
+    p = np.where(kind == FLUID, rho * g * (H - pos[:, 1]), 0.0)
+    head = np.tile([0.0, -rho * g], (pos.shape[0], 1))
+    corner = int(np.flatnonzero((kind == FLUID) & np.isclose(pos[:, 0], 2 * L0)
+                                & np.isclose(pos[:, 1], H))[0])
+    return pos, kind, p, head, corner
+
+
+def test_wet_walls_keep_the_corner_of_wall_and_surface_hydrostatic():
+    """At the corner of a wall and a hydrostatic free surface the P_j - P_i gradient with the
+    corrective matrix must give grad P = (0, -rho g), the weight of the water and nothing
+    sideways. With the dry wall particles (above the contact line) held at P = 0
+    (`wall_pressure = "extrapolated"` under clamping) the field it sees bends there and the
+    gradient pushes the corner particle off the wall; with them left out
+    (`"extrapolated-wet"`) it is exact."""
+    from mpsflow.pressure.gradients import dry_walls_left_out
+
+    rho, g = 1000.0, 9.81
+    pos, kind, p, head, corner = _corner(rho, g)
+    nl = _nl(pos)
+    n0 = lattice_sums(2.1, 2).n0
+    results = {}
+    for name, floor in (("extrapolated", 0.0), ("extrapolated-wet", -np.inf)):
+        felt = np.zeros(pos.shape[0])
+        ops.extrapolated_wall_pressure(pos, p, kind, nl.indptr, nl.indices, RE, head, floor,
+                                       felt)
+        seen = kind if name == "extrapolated" else dry_walls_left_out(kind, felt,
+                                                                       np.empty_like(kind))
+        grad = np.zeros_like(pos)
+        GRADIENTS["corrected-difference"](pos, felt, seen, _NL(nl), RE, n0, None, grad)
+        results[name] = grad[corner]
+    dry = dry_walls_left_out(kind, felt, np.empty_like(kind)) != kind
+    assert dry.any() and (pos[dry, 1] > 9.0 * L0).all()  # only walls above the surface
+    np.testing.assert_allclose(results["extrapolated-wet"], [0.0, -rho * g], atol=1e-9 * rho * g)
+    # held at 0, the dry walls read higher than the linear field: -grad P points off the wall
+    assert -results["extrapolated"][0] > 0.05 * rho * g, results
+
+
+def test_wet_walls_keep_the_water_at_a_wall_at_rest(tmp_path):
+    """A 0.4 m tank at rest (l0 = 0.02 m, the consistent preset), 3 s: the gauge in the column
+    next to the wall must read what the gauge mid-tank reads. With the dry walls held at 0 the
+    corner particle drifts off the wall and down and the wall column reads l0/2 low by 2-3 s
+    (docs/sloshing.md, "The water at the wall sinks"); with them left out it stays level."""
+    from mpsflow.config import load_case
+    from mpsflow.simulation import Simulation
+
+    case_file = tmp_path / "corner.toml"
+    case_file.write_text("""name = "corner"
+[geometry.bodies.tank]
+role = "wall"
+shape = "open-tank"
+size = [0.4, 0.5]
+[geometry.bodies.water]
+role = "fluid"
+shape = "box"
+lower = [0.0, 0.0]
+upper = [0.4, 0.3]
+[particles]
+spacing = 0.02
+[radii]
+number_density = 2.1
+gradient = 2.1
+laplacian = 2.1
+[time]
+dt = 0.001
+end_time = 3.0
+[scheme]
+preset = "consistent"
+[output]
+interval = 0.05
+vtu = false
+figures = false
+hdf5 = false
+[[instruments.height_gauges]]
+name = "wall"
+x = 0.02
+[[instruments.height_gauges]]
+name = "mid"
+x = 0.2
+""")
+    offset = {}
+    for mode in ("extrapolated", "extrapolated-wet"):
+        out = tmp_path / mode
+        Simulation(load_case(case_file, {"scheme.wall_pressure": mode}), output_dir=out).run()
+        d = np.genfromtxt(out / "instruments.csv", delimiter=",", names=True)
+        late = d["time"] >= 2.0
+        offset[mode] = float(np.mean(d["wall"][late] - d["mid"][late]))
+    l0 = 0.02
+    assert abs(offset["extrapolated-wet"]) < 0.05 * l0, offset
+    assert offset["extrapolated"] < -0.25 * l0, offset  # the defect the wet walls remove
+
+
 # ------------------------------------------------------------------ filter and shifting
 def _velocity_setup(jitter=0.2, seed=6):
     pos = _block(14, 10, jitter=jitter, seed=seed)

@@ -107,27 +107,32 @@ def _serial(name: str, steps: int, preset: str | None, overrides: dict):
     return _serial_run(name, steps, preset, overrides).particles
 
 
-@pytest.mark.parametrize("name,preset,steps,method,levels", [
+@pytest.mark.parametrize("name,preset,steps,method,levels,keys", [
     # mps.c's stabilisers, the README's main case: 392 rows, below cg-amg's coarsest level
     # (512 rows), so its preconditioner is the whole matrix factored on every rank
-    ("dam-break", None, 100, "cg-amg", 1),
-    ("dam-break", None, 100, "cg-block-amg", None),
+    ("dam-break", None, 100, "cg-amg", 1, {}),
+    ("dam-break", None, 100, "cg-block-amg", None, {}),
     # shifting, filter, extrapolated walls, corrected kernels
-    ("dam-break", "consistent", 100, "cg-amg", 1),
+    ("dam-break", "consistent", 100, "cg-amg", 1, {}),
+    # the dry walls above the contact line left out of the gradient: a ghost wall particle
+    # must be left out as its owner is
+    ("dam-break", "consistent", 100, "cg-amg", 1, {"scheme.wall_pressure": "extrapolated-wet"}),
     # a moving wall (the gate is lifted), its acceleration in the extrapolated wall pressure;
     # 2,900 rows: cg-amg's levels are coarsened on the ranks (the early gather refused)
-    ("dam-break-gate", "consistent", 60, "cg-amg", 3),
+    ("dam-break-gate", "consistent", 60, "cg-amg", 3, {}),
 ])
-def test_two_ranks_give_the_particles_of_one(tmp_path, name, preset, steps, method, levels):
+def test_two_ranks_give_the_particles_of_one(tmp_path, name, preset, steps, method, levels,
+                                             keys):
     """After the steps, 2 ranks and 1 rank agree to the solver's tolerance: positions within
     1e-9 l0, pressures within 1e-6 of rho g H (measured: 1e-15 m and 1e-9 Pa for the dam
     break, run to a solver rtol of 1e-12; the differences are summation order only)."""
-    overrides = {"solver.rtol": 1e-12}
+    overrides = {"solver.rtol": 1e-12, **keys}
     one = _serial(name, steps, preset, overrides)
     out = tmp_path / "two.npz"
     args = [str(HERE / "run_case.py"), name, str(steps), str(out)]
     args += [preset] if preset else []
     args += ["solver.rtol=1e-12", f"solver.mpi_method={method}"]
+    args += [f"{k}={json.dumps(v)}" for k, v in keys.items()]
     done = mpirun(2, *args)
     assert done.returncode == 0, done.stderr[-2000:]
     two = np.load(out)

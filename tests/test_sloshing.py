@@ -255,19 +255,20 @@ def test_scored_comparison_rows_phase_and_free_period(coarse_validation):
         "forced-harmonic phase error [rad]", "free-oscillation period rel. error"]
     assert [f.name for f in figures] == ["sloshing_eta.png", "sloshing_free.png"]
     assert rows["forced-harmonic phase error [rad]"]["passed"]
-    # +1.3 % in the 2026-12-24 run (docs/sloshing.md), well inside 3 %
+    # +0.95 % in the 2026-12-24 run with wet walls (+1.3 % without; docs/sloshing.md), inside 3 %
     assert rows["free-oscillation period rel. error"]["passed"], rows
 
 
 @pytest.mark.slow
 @FULL_ONLY
 def test_scored_comparison_elevation_rms_and_forced_amplitude(coarse_validation):
-    """Both lie at their tolerance at the coarse level (2026-12-24: RMS 0.0248 m against
-    0.025, amplitude +15.1 % against 15 %), so round-off decides their side of it. Held here:
-    the RMS no worse than linear potential theory's against the record at this level's
-    interior length (0.0265 m at L = 1.72 m: the model must not lose to a theory without
-    damping) and the amplitude below the previous scheme's +20.7 % (a regression); a miss of
-    the 15 % is reported as an expected failure."""
+    """The coarse level's eta RMS error and forced amplitude within their tolerances (0.025 m,
+    15 %), and the RMS no worse than linear potential theory's against the record at this
+    level's interior length (0.0265 m at L = 1.72 m: the model must not lose to a theory
+    without damping). Measured 2026-12-24 with the cases' scheme (consistent, wet walls): RMS
+    0.0218 m, amplitude +7.9 %; with the preset's walls held at 0 above the contact line they
+    lay at their tolerances (0.0248 m, +15.1 %), with the GC dam-break scheme before it the
+    amplitude missed (+20.7 %)."""
     rows, _, _ = coarse_validation
     rms = rows["eta RMS error vs Faltinsen 2000 [m]"]
     amplitude = rows["forced-harmonic amplitude rel. error"]
@@ -275,10 +276,8 @@ def test_scored_comparison_elevation_rms_and_forced_amplitude(coarse_validation)
     theory = S.linear_elevation(t, S.GAUGE_OFFSET, 1.72, 0.6, G)
     theory_rms = float(np.sqrt(np.mean((theory - eta) ** 2)))  # 0.0265 m
     assert rms["value"] <= theory_rms, (rms, theory_rms)
-    assert abs(amplitude["value"]) < 0.207, amplitude
-    if not (rms["passed"] and amplitude["passed"]):
-        pytest.xfail(f"coarse level: eta RMS {rms['value']:.4f} m (0.025), forced amplitude "
-                     f"{amplitude['value']:+.1%} (15 %), docs/sloshing.md")
+    assert rms["passed"], rms
+    assert amplitude["passed"], amplitude
 
 
 def test_doc_tables_mark_each_level_against_its_tolerance(tmp_path, monkeypatch):
@@ -287,14 +286,16 @@ def test_doc_tables_mark_each_level_against_its_tolerance(tmp_path, monkeypatch)
     verdicts of the check's own score)."""
     planned = S.doc_runs(tmp_path)
     assert [r.name for r in planned] == ["coarse", "medium", "scheme-dam-break",
-                                         "scheme-dam-break-gc", "scheme-consistent"]
+                                         "scheme-dam-break-gc", "scheme-consistent",
+                                         "scheme-consistent-wet"]
     assert [r.case.particles.spacing for r in planned[:2]] == [0.02, 0.01]
     # each choice runs the scheme it is named after, and the chosen one is the case's own
     schemes = {r.name: r.case.scheme for r in planned[2:]}
     assert schemes["scheme-dam-break"].gradient == "minimum-pressure"
     assert schemes["scheme-dam-break-gc"].gradient == "corrected"
     assert schemes["scheme-dam-break"].relaxation == schemes["scheme-dam-break-gc"].relaxation == 1.0
-    assert schemes["scheme-consistent"] == load_case("sloshing-free").scheme
+    assert schemes["scheme-consistent"].wall_pressure == "extrapolated"
+    assert schemes["scheme-consistent-wet"] == load_case("sloshing-free").scheme
     assert planned[0].case.scheme == load_case("sloshing").scheme
     forced = {0.02: dict(rms_error=0.024, amp_error=-0.2), 0.01: dict(rms_error=0.026,
                                                                        amp_error=0.1)}
@@ -327,5 +328,6 @@ def test_doc_tables_mark_each_level_against_its_tolerance(tmp_path, monkeypatch)
         == "**FAIL**, pass"
     assert "| coarse | 0.02 | 1.72 | 0.001 |" in tables["sloshing-runs"]
     choice = tables["sloshing-scheme-choice"].splitlines()
-    assert len(choice) == 5 and "80 %" in choice[-1] and "consistent" in choice[-1]
-    assert "(chosen)" in choice[-1] and "corrected" in choice[-2]
+    assert len(choice) == 6 and "80 %" in choice[-1] and "consistent" in choice[-1]
+    assert "(chosen)" in choice[-1] and "(chosen)" not in choice[-2]
+    assert "corrected" in choice[-3]

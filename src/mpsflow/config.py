@@ -241,9 +241,12 @@ class SchemeSettings(_Section):
     divergence: Literal["standard", "corrected"] = Field(
         "standard", description="velocity divergence of the divergence sources: the MPS "
         "model, or with the corrective matrix (exact for linear velocity fields)")
-    wall_pressure: Literal["solved", "extrapolated"] = Field(
-        "solved", description="wall pressure in the pressure gradient: the PPE solution, or "
-        "the fluid's pressure extended hydrostatically to the wall (Adami et al. 2012)")
+    wall_pressure: Literal["solved", "extrapolated", "extrapolated-wet"] = Field(
+        "solved", description="wall pressure in the pressure gradient: the PPE solution; "
+        "the fluid's pressure extended hydrostatically to the wall (Adami et al. 2012), held "
+        "at 0 above the contact line where the pressure used is clamped; or that extension "
+        "on the wet wall particles only, those above the contact line (a negative extension) "
+        "left out of the gradient as air would be")
     velocity_filter: Annotated[float, Field(ge=0.0, le=1.0)] = Field(
         0.0, description="epsilon of the velocity filter after the correction that damps the "
         "particle-scale velocity and leaves linear fields alone (0: off)")

@@ -29,7 +29,7 @@ from .pressure import SOURCE_TERMS, SURFACE_DETECTORS, SourceContext, SurfaceCon
 from .pressure import assemble_ppe
 from .pressure.assembly import AssemblyBuffers, solved_rows
 from .pressure.solvers import PressureSolver
-from .pressure.gradients import GRADIENTS
+from .pressure.gradients import GRADIENTS, dry_walls_left_out
 from .pressure.sources import NEEDS_START_DENSITY, NEEDS_START_RATE
 
 # Skin of the Verlet neighbour list, in units of l0: the list is rebuilt when a particle has
@@ -175,9 +175,11 @@ class Stepper:
         # Wall particles in the gradient: their solved pressure, or the fluid's extrapolated.
         # (rho (g - a_w) per particle, a_w the wall's acceleration, for the extrapolation)
         self._wall_head = None
-        if case.scheme.wall_pressure == "extrapolated":
+        if case.scheme.wall_pressure in ("extrapolated", "extrapolated-wet"):
             self._wall_head = np.empty((n, dim))
             self._wall_head[:] = case.physics.density * self.gravity
+        self._wet_walls_only = case.scheme.wall_pressure == "extrapolated-wet"
+        self._gradient_kind = np.empty_like(particles.kind) if self._wet_walls_only else None
         self._velocity_gradient: np.ndarray | None = None
         self._felt_pressure = np.zeros(n if self._wall_head is not None else 0)
         self.rows = solved_rows(particles.kind)  # PPE row of each particle (kinds are fixed)
@@ -322,11 +324,13 @@ class Stepper:
                 self._wall_head[body.indices] = rho * (
                     self.gravity - body.acceleration((self.step_index + 1) * dt, 0.5 * dt))
             felt = self._felt_pressure
+            floor = (-np.inf if self._wet_walls_only or not scheme.clamp_negative_pressure
+                     else 0.0)
             ops.extrapolated_wall_pressure(pos, p.pressure, kind, nl.indptr, nl.indices,
-                                           d.re_gradient, self._wall_head,
-                                           0.0 if scheme.clamp_negative_pressure else -np.inf,
-                                           felt)
-        self.gradient(pos, felt, kind, nl, d.re_gradient, d.n0_gradient, self._reference,
+                                           d.re_gradient, self._wall_head, floor, felt)
+        seen = (kind if self._gradient_kind is None
+                else dry_walls_left_out(kind, felt, self._gradient_kind))
+        self.gradient(pos, felt, seen, nl, d.re_gradient, d.n0_gradient, self._reference,
                       self._grad)
         ops.pressure_correction(pos, vel, self._grad, kind, dt, rho)
         if scheme.velocity_filter > 0.0:

@@ -51,7 +51,7 @@ from ..particles import FLUID, WALL
 from ..pressure import SOURCE_TERMS, SURFACE_DETECTORS, SourceContext, SurfaceContext
 from ..pressure import assemble_ppe
 from ..pressure.assembly import AssemblyBuffers, _connected_to_surface, solved_rows
-from ..pressure.gradients import GRADIENTS
+from ..pressure.gradients import GRADIENTS, dry_walls_left_out
 from ..pressure.sources import NEEDS_START_DENSITY, NEEDS_START_RATE
 from ..step import NEIGHBOUR_SKIN, StepStats, _all_finite
 from . import linalg
@@ -548,7 +548,9 @@ class DistributedStepper:
             pressure[:] = raw
         # 7. pressure gradient and 8. correction.
         felt = pressure
-        if scheme.wall_pressure == "extrapolated":
+        seen = kind
+        if scheme.wall_pressure in ("extrapolated", "extrapolated-wet"):
+            wet_only = scheme.wall_pressure == "extrapolated-wet"
             head = np.empty((n, dim))
             head[:] = rho * self.gravity
             for body, index in zip(self.moving, bodies):
@@ -556,13 +558,14 @@ class DistributedStepper:
                     head[index] = rho * (self.gravity - body.acceleration(
                         t_new, 0.5 * dt, local["reference"][index]))
             felt = np.zeros(n)
+            floor = -np.inf if wet_only or not scheme.clamp_negative_pressure else 0.0
             ops.extrapolated_wall_pressure(pos, pressure, kind, nl.indptr, nl.indices,
-                                           d.re_gradient, head,
-                                           0.0 if scheme.clamp_negative_pressure else -np.inf,
-                                           felt)
+                                           d.re_gradient, head, floor, felt)
             refresh(felt)
+            if wet_only:  # from the refreshed values: ghosts are judged as their owners are
+                seen = dry_walls_left_out(kind, felt, np.empty_like(kind))
         grad = acc  # free again
-        self.gradient(pos, felt, kind, nl, d.re_gradient, d.n0_gradient, np.zeros(n), grad)
+        self.gradient(pos, felt, seen, nl, d.re_gradient, d.n0_gradient, np.zeros(n), grad)
         ops.pressure_correction(pos, vel, grad, kind, dt, rho)
         if scheme.velocity_filter > 0.0 or scheme.shifting > 0.0:
             refresh(pos, vel)  # the correction moved them

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 from typing import Callable
 
+import numpy as np
+
 from .. import operators as ops
 
 
@@ -57,6 +59,21 @@ def corrected_gradient(pos, pressure, kind, nl, re, n0, work, out):
     p_hat = _p_hat(pos, pressure, kind, nl, re, work)
     ops.corrected_pressure_gradient(pos, pressure, p_hat, kind, nl.indptr, nl.indices, re, n0,
                                     out)
+
+
+def dry_walls_left_out(kind, felt, out):
+    """The particle kinds the gradient sees under ``wall_pressure = "extrapolated-wet"``:
+    ``kind`` with every wall particle whose extrapolated pressure ``felt`` is negative (it
+    lies above the contact line: the hydrostatic extension of its fluid neighbours' pressure
+    falls below the surface's P = 0) turned into a dummy, which every gradient model skips
+    (``operators.non_dummy_weight``), the corrective matrix's moments included. Holding those
+    particles at P = 0 instead (``"extrapolated"`` with clamping) bends the pressure field
+    above a corner of wall and free surface, and the P_j - P_i gradient then pushes the corner
+    particle off the wall and down (docs/sloshing.md, "The water at the wall sinks"); a
+    negative value would pull a film up the wall. Returns ``out``."""
+    np.copyto(out, kind)
+    out[(kind == ops.WALL) & (felt < 0.0)] = ops.DUMMY
+    return out
 
 
 GRADIENTS: dict[str, Callable[..., None]] = {

@@ -611,7 +611,8 @@ TARGETS: dict[str, Target] = {t.name: t for t in [
     Target("sloshing", "python -m mpsflow.studies.docs --only sloshing (the sloshing runs of "
            "mpsflow validate at the coarse and medium levels: studies.sloshing.doc_runs)",
            ("docs/sloshing.md",), _sloshing,
-           "42 min on 2 workers (2026-12-24, consistent preset: the medium run 41 min)",
+           ("78 min on 1 worker beside another run (2026-12-24, consistent with wet walls: the "
+            "medium run 65 min)"),
            volatile=("wall time [s]",), files=("docs/figures/sloshing/",),
            blocks=(("docs/sloshing.md", "sloshing-runs"),
                    ("docs/sloshing.md", "sloshing-scores"),

@@ -454,11 +454,13 @@ SCHEME_CHOICES = {
     "dam-break": ("standard", {**_DAM_BREAK_SCHEME, "scheme.gradient": "minimum-pressure"}),
     "dam-break-gc": ("standard", {**_DAM_BREAK_SCHEME, "scheme.gradient": "corrected"}),
     "consistent": ("consistent", {}),
+    "consistent-wet": ("consistent", {"scheme.wall_pressure": "extrapolated-wet"}),
 }
 SCHEME_LABELS = {
     "dam-break": "dam-break scheme (`minimum-pressure` gradient)",
     "dam-break-gc": "dam-break scheme with the `corrected` (GC) gradient (until 2026-12-24)",
-    "consistent": "`consistent` preset (chosen)",
+    "consistent": "`consistent` preset (the cases' scheme on 2026-12-24)",
+    "consistent-wet": "`consistent` preset with `wall_pressure = \"extrapolated-wet\"` (chosen)",
 }
 CHOICE_RUN_TIME = 1.8
 
