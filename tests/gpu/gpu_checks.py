@@ -21,7 +21,9 @@ from mpsflow.config import load_case
 from mpsflow.studies.sloshing import SCHEME_CHOICES
 
 _preset, _keys = SCHEME_CHOICES["dam-break-gc"]
-_GC_DAM_BREAK_SCHEME = {"scheme.preset": _preset, **_keys}
+# "scheme.preset" as a key keeps the case file's other scheme keys: the sloshing case's wet
+# walls (CPU-only) are set back to the preset's solved wall pressure.
+_GC_DAM_BREAK_SCHEME = {"scheme.preset": _preset, **_keys, "scheme.wall_pressure": "solved"}
 
 # Small cases the simulator runs in about a second (2D) or five (3D) a step: the paper's dam
 # break at l0 = 5 cm (258 particles) and its 3D form in a smaller tank (1,236 particles).
@@ -253,7 +255,7 @@ def main() -> None:
             "scheme.gradient": "symmetric"}, 3),
         # A moving wall: the sloshing tank, under the dam-break scheme with the corrected
         # (GC) gradient (its case's scheme until 2026-12-24; the case's `consistent` preset
-        # is CPU-only).
+        # with wet walls is CPU-only).
         "sloshing": lambda: compare("sloshing", {"particles.spacing": 0.05,
                                                  **_GC_DAM_BREAK_SCHEME}, 5),
         # GC with P_i as reference (the 3D forms: gradients_3d).
