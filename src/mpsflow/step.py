@@ -29,7 +29,7 @@ from .pressure import SOURCE_TERMS, SURFACE_DETECTORS, SourceContext, SurfaceCon
 from .pressure import assemble_ppe
 from .pressure.assembly import AssemblyBuffers, solved_rows
 from .pressure.solvers import PressureSolver
-from .pressure.gradients import GRADIENTS, dry_walls_left_out
+from .pressure.gradients import GRADIENTS, dry_walls_left_out, extrapolation_floor
 from .pressure.sources import NEEDS_START_DENSITY, NEEDS_START_RATE
 
 # Skin of the Verlet neighbour list, in units of l0: the list is rebuilt when a particle has
@@ -324,10 +324,9 @@ class Stepper:
                 self._wall_head[body.indices] = rho * (
                     self.gravity - body.acceleration((self.step_index + 1) * dt, 0.5 * dt))
             felt = self._felt_pressure
-            floor = (-np.inf if self._wet_walls_only or not scheme.clamp_negative_pressure
-                     else 0.0)
             ops.extrapolated_wall_pressure(pos, p.pressure, kind, nl.indptr, nl.indices,
-                                           d.re_gradient, self._wall_head, floor, felt)
+                                           d.re_gradient, self._wall_head,
+                                           extrapolation_floor(scheme), felt)
         seen = (kind if self._gradient_kind is None
                 else dry_walls_left_out(kind, felt, self._gradient_kind))
         self.gradient(pos, felt, seen, nl, d.re_gradient, d.n0_gradient, self._reference,

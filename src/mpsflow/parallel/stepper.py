@@ -51,7 +51,7 @@ from ..particles import FLUID, WALL
 from ..pressure import SOURCE_TERMS, SURFACE_DETECTORS, SourceContext, SurfaceContext
 from ..pressure import assemble_ppe
 from ..pressure.assembly import AssemblyBuffers, _connected_to_surface, solved_rows
-from ..pressure.gradients import GRADIENTS, dry_walls_left_out
+from ..pressure.gradients import GRADIENTS, dry_walls_left_out, extrapolation_floor
 from ..pressure.sources import NEEDS_START_DENSITY, NEEDS_START_RATE
 from ..step import NEIGHBOUR_SKIN, StepStats, _all_finite
 from . import linalg
@@ -558,9 +558,9 @@ class DistributedStepper:
                     head[index] = rho * (self.gravity - body.acceleration(
                         t_new, 0.5 * dt, local["reference"][index]))
             felt = np.zeros(n)
-            floor = -np.inf if wet_only or not scheme.clamp_negative_pressure else 0.0
             ops.extrapolated_wall_pressure(pos, pressure, kind, nl.indptr, nl.indices,
-                                           d.re_gradient, head, floor, felt)
+                                           d.re_gradient, head, extrapolation_floor(scheme),
+                                           felt)
             refresh(felt)
             if wet_only:  # from the refreshed values: ghosts are judged as their owners are
                 seen = dry_walls_left_out(kind, felt, np.empty_like(kind))

@@ -61,6 +61,16 @@ def corrected_gradient(pos, pressure, kind, nl, re, n0, work, out):
                                     out)
 
 
+def extrapolation_floor(scheme) -> float:
+    """The least pressure ``operators.extrapolated_wall_pressure`` gives a wall particle: 0
+    where the pressure used is clamped (a film on the wall is then not pulled up it), none
+    (-inf) without clamping, and none with ``"extrapolated-wet"``, whose negative values mark
+    the dry walls that :func:`dry_walls_left_out` leaves out."""
+    if scheme.wall_pressure == "extrapolated-wet" or not scheme.clamp_negative_pressure:
+        return -np.inf
+    return 0.0
+
+
 def dry_walls_left_out(kind, felt, out):
     """The particle kinds the gradient sees under ``wall_pressure = "extrapolated-wet"``:
     ``kind`` with every wall particle whose extrapolated pressure ``felt`` is negative (it
