@@ -303,7 +303,8 @@ def test_marin_3d_geometry_and_instruments_match_kleefsman():
     case = load_case("marin-3d")
     g, l0 = case.geometry.bodies, case.particles.spacing
     assert g["tank"].size == [3.22, 1.0, 1.0]
-    assert g["water"].upper == [1.228, 1.0, 0.55]
+    # The published column (1.228 x 1.0 x 0.55 m) with its far faces moved by l0/2, as the box's.
+    assert g["water"].upper == pytest.approx([1.228 + l0 / 2, 1.0 + l0 / 2, 0.55 + l0 / 2])
     # The published box (0.161 x 0.403 x 0.161 m, centred, its far face 0.6635 m from the end
     # wall) moved by this file's l0/2 onto the lattice frame.
     np.testing.assert_allclose(g["obstacle"].lower, [3.22 - 0.8245 + l0 / 2,
@@ -320,7 +321,13 @@ def test_marin_3d_geometry_and_instruments_match_kleefsman():
     assert back - front == pytest.approx(0.161, abs=l0 / 2)
     assert box[:, 2].max() + l0 / 2 == pytest.approx(0.161 + l0 / 2, abs=l0 / 2)
     assert box[:, 1].min() + box[:, 1].max() == pytest.approx(1.0 + l0, abs=1e-9)  # centred
-    assert np.all(p.position[p.kind == FLUID][:, 0] <= 1.228 + 1e-9)
+    # Water where a cell's centre (the site less l0/2) lies in the published column: the
+    # column keeps round(length / l0) sites, 31 x 25 x 14 at l0 = 0.04 m.
+    fluid = p.position[p.kind == FLUID] - l0 / 2
+    assert np.all(fluid[:, 0] <= 1.228) and np.all(fluid[:, 2] <= 0.55)
+    assert fluid[:, 0].max() + l0 / 2 == pytest.approx(1.228, abs=l0 / 2)
+    assert fluid[:, 2].max() + l0 / 2 == pytest.approx(0.55, abs=l0 / 2)
+    assert int(np.sum(p.kind == FLUID)) == round(1.228 / l0) * round(1.0 / l0) * round(0.55 / l0)
     probes = {pr.name: np.array(pr.position) for pr in case.instruments.pressure_probes}
     assert sorted(probes) == [f"P{k}" for k in range(1, 9)]
     for k, z in zip(range(1, 5), (0.021, 0.061, 0.101, 0.141)):  # front face
@@ -339,7 +346,7 @@ def test_marin_3d_instruments_read_the_initial_state():
     sim = Simulation(case)
     row = sim.instruments.record(sim)
     l0 = case.particles.spacing
-    top = math.floor(0.55 / l0 + 1e-6) * l0 + l0 / 2
+    top = round(0.55 / l0) * l0 + l0 / 2  # the column's 14 layers of 0.04 m, lattice frame
     assert row["H4"] == pytest.approx(top)  # in the reservoir
     for name in ("H1", "H2", "H3"):
         assert row[name] == 0.0  # dry

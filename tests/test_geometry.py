@@ -79,7 +79,9 @@ def test_marin_3d_and_its_stl_twin_give_the_former_particles_bit_for_bit():
     case = load_case("marin-3d")
     l0, layers = case.particles.spacing, case.derived().boundary_layers
     box = marin_box_indices(3.22, 1.0, 0.161, 0.403, 0.161, 0.6635, l0)
-    ref = tank_with_fluid_3d(l0, 3.22, 1.0, 1.0, 1.228, 1.0, 0.55, layers, box=box)
+    # The column's far faces lie l0/2 beyond the published 1.228 x 1.0 x 0.55 m (docs/3d.md).
+    ref = tank_with_fluid_3d(l0, 3.22, 1.0, 1.0, 1.228 + l0 / 2, 1.0 + l0 / 2, 0.55 + l0 / 2,
+                             layers, box=box)
     p = build_particles(case)
     assert _same(p, ref)
     assert _same(build_particles(load_case("marin-3d-stl")), p)

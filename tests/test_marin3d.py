@@ -85,6 +85,63 @@ def test_scores_of_a_run_that_reads_the_experiment(tmp_path):
     assert peak["value"] == pytest.approx(1.5, rel=0.02) and not peak["passed"]
 
 
+def test_surge_arrivals_of_a_run_that_reads_the_experiment(tmp_path):
+    """Gauges that read the measured heights arrive when the experiment does (to the 1.25 ms
+    records, 0.005 in T), at both depths; pressures 0.05 s late give P1's impact 0.05 sqrt(g/H)
+    late; a run without P1 (the 2D column) reports the gauges only."""
+    exp = marin3d.experiment()
+    case = load_case("marin-3d")
+    _fake_run(tmp_path / "late", exp, delay=0.05)
+    rows = marin3d.surge_arrivals(tmp_path / "late", case)
+    assert [r["what"].split()[0] for r in rows] == ["H3", "H3", "H2", "H2", "P1", "P1"]
+    for row in rows[:4]:
+        assert np.isfinite(row["experiment"]) and abs(row["error"]) < 0.01, row
+    # The experiment's 0.02 m contour reaches H3 about 0.03 s before its 0.05 m one.
+    assert rows[1]["experiment"] - rows[0]["experiment"] > 0.1
+    assert rows[4]["run"] == 0.0  # the fake probe reads a (measured) value from the start
+    assert rows[5]["error"] == pytest.approx(0.05 * math.sqrt(9.81 / 0.55), abs=0.02)
+    over = marin3d.column_2d_overrides(0.05)
+    assert over["geometry.bodies.water.upper"] == pytest.approx([1.253, 0.575])
+    column = load_case("marin", over)
+    assert [g.name for g in column.instruments.height_gauges] == ["H3", "H2"]
+    assert column.instruments.pressure_probes == []
+
+
+def test_arrivals_command_prints_a_row_per_quantity(tmp_path, capsys):
+    exp = marin3d.experiment()
+    _fake_run(tmp_path / "run", exp, delay=0.05)
+    (tmp_path / "run" / "case.toml").write_text(load_case("marin-3d").to_toml())
+    marin3d.main(["arrivals", str(tmp_path / "run")])
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[0].startswith("| run | l0 [m] |") and len(lines) == 2 + 6
+    assert lines[-1].startswith("| run | 0.04 | P1 impact")
+    assert float(lines[-1].split("|")[-2]) == pytest.approx(0.05 * math.sqrt(9.81 / 0.55),
+                                                            abs=0.02)
+
+
+@pytest.mark.parametrize("factor", sorted(marin3d.SPACINGS))
+def test_every_level_holds_the_published_column(factor):
+    """The water of each level is the experiment's column to the nearest site: its height
+    0.55 m in whole layers, its length and width within l0/2 of 1.228 m and 1.0 m, and so its
+    volume within 2 % (at the published faces themselves the lattice kept whole cells only,
+    and the medium level at l0 = 0.05 / sqrt(2) got a column 3.6 % low with 6.6 % less water)."""
+    from mpsflow.geometry import build_particles
+    from mpsflow.particles import FLUID
+
+    l0 = marin3d.SPACINGS[factor]
+    assert marin3d.H / l0 == pytest.approx(round(marin3d.H / l0), abs=1e-9)
+    p = build_particles(load_case("marin-3d", marin3d.level_overrides(factor)))
+    water = p.position[p.kind == FLUID]
+    sites = [len(np.unique(np.rint(water[:, k] / l0))) for k in range(3)]
+    assert tuple(sites) == marin3d.column_sites(l0)
+    for k, length in enumerate(marin3d.COLUMN):
+        assert sites[k] == round(length / l0)
+        assert abs(sites[k] * l0 - length) <= l0 / 2
+    assert sites[2] * l0 == pytest.approx(marin3d.H, abs=1e-9)
+    volume = water.shape[0] * l0 ** 3
+    assert volume == pytest.approx(float(np.prod(marin3d.COLUMN)), rel=0.02)
+
+
 def test_a_coarse_run_reaches_the_box_no_sooner_than_an_ideal_surge(tmp_path):
     """The check on a real run, coarse for CI (l0 = 0.08 m, to t = 0.6 s): every row is scored,
     and P1 on the box's front face is loaded no sooner than the ideal dam-break front could get
@@ -93,12 +150,9 @@ def test_a_coarse_run_reaches_the_box_no_sooner_than_an_ideal_surge(tmp_path):
     from mpsflow import Simulation
 
     l0 = 0.08
-    probes, gauges = marin3d.instrument_positions(l0)
-    over = {**marin3d.level_overrides(1), "particles.spacing": l0, "time.dt": 0.002,
-            "time.end_time": 0.6, "output.vtu": False, "output.figures": False,
-            "instruments.pressure_probes": probes, "instruments.height_gauges": gauges,
-            "geometry.bodies.obstacle.lower": [v + l0 / 2 for v in marin3d.BOX["lower"]],
-            "geometry.bodies.obstacle.upper": [v + l0 / 2 for v in marin3d.BOX["upper"]]}
+    over = {**marin3d.level_overrides(1, spacing=l0), "time.end_time": 0.6,
+            "output.vtu": False, "output.figures": False}
+    assert over["time.dt"] == pytest.approx(0.002)
     case = load_case("marin-3d", over)
     Simulation(case, output_dir=tmp_path).run()
     rows, metrics = marin3d.score(tmp_path, case)
@@ -110,6 +164,20 @@ def test_a_coarse_run_reaches_the_box_no_sooner_than_an_ideal_surge(tmp_path):
     ritter = (marin3d.TANK_LENGTH - marin3d.BOX_FRONT_K - 1.228) / (2 * math.sqrt(9.81 * 0.55))
     assert ritter < t_imp < 0.394 + 0.2
     # The reservoir drains: by 0.6 s the measured level has fallen by 0.28 H; the run's (from
-    # its lattice column, 6 rows of 0.08 m) by at least 0.1 H.
+    # its lattice column, round(0.55 / 0.08) = 7 rows of 0.08 m) by at least 0.1 H.
     h4 = rec["h"]["H4"][0]
-    assert h4[0] == pytest.approx(6 * l0 / 0.55) and h4[-1] < h4[0] - 0.1
+    assert h4[0] == pytest.approx(7 * l0 / 0.55) and h4[-1] < h4[0] - 0.1
+
+
+def test_the_arrival_command_rejects_bad_input_in_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    for args in (["arrivals", str(tmp_path / "none")],
+                 ["column-2d", "--spacing", "0.05", "--out", str(tmp_path / "out"), "--set",
+                  "scheme.bogus=1"]):
+        result = subprocess.run([sys.executable, "-m", "mpsflow.studies.marin3d", *args],
+                                capture_output=True, text=True)
+        assert result.returncode == 2, result.stderr
+        assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.stderr
+        assert result.stdout == "" and not (tmp_path / "out").exists()

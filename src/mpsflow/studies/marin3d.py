@@ -7,9 +7,12 @@ Volume-of-Fluid based simulation method for wave impact problems, J. Comput. Phy
 source; docs/3d.md gives the geometry and where each position comes from.
 
 Levels: a 3D run costs about 2.8 times more particles each time l0 shrinks by sqrt(2), so the
-levels of this check divide l0 by sqrt(factor), not by the factor: l0 = 0.05, 0.0354 and
-0.025 m (coarse, medium, fine), the finest about 20 minutes on this 2-core machine, and dt
-proportional to l0 (0.001 s at 0.04 m, the case file's Courant number).
+levels of this check shrink l0 by about sqrt(2) each, not by 2: l0 = H/11, H/16 and H/22
+(0.05, 0.034375 and 0.025 m; coarse, medium, fine), the finest about 20 minutes on this 2-core
+machine, and dt proportional to l0 (0.001 s at 0.04 m, the case file's Courant number). Each
+level holds the column's height H = 0.55 m in whole layers, and its length to the nearest
+site (:func:`column_sites`): 0.05 / sqrt(2) would have given 15.56 layers, of which the
+lattice kept 15, a column 3.6 % low with 6.6 % less water than the experiment's.
 
 Scores, with tolerances fixed before the first run (issue 15's targets for impact pressure;
 the height bound of the 2D MARIN heights, studies.validation):
@@ -51,7 +54,8 @@ FRONT_FACE = ("P1", "P2", "P3", "P4")
 HEIGHT_GAUGES = {"H1": 0.496, "H2": 0.992, "H3": 1.488, "H4": 2.638}  # x_K [m]
 DATA_FILE = "kleefsman2005_marin3d.csv.gz"
 
-SPACINGS = {1: 0.05, 2: 0.05 / math.sqrt(2.0), 4: 0.025}  # l0 of each level (factor 1, 2, 4)
+SPACINGS = {1: H / 11, 2: H / 16, 4: H / 22}  # l0 of each level (factor 1, 2, 4): whole layers of H
+COLUMN = (1.228, 1.0, H)  # the water column, x_K = 1.992 .. 3.22 m, the whole width [m]
 END_TIME = 2.0
 OUTPUT_INTERVAL = 0.05
 
@@ -86,12 +90,22 @@ def instrument_positions(l0: float) -> tuple[list[dict], list[dict]]:
     return probes, gauges
 
 
-def level_overrides(factor: int) -> dict:
-    l0 = SPACINGS[factor]
+def column_sites(l0: float) -> tuple[int, ...]:
+    """Lattice sites of the water column along x, y and z at spacing l0 when its far faces are
+    moved by l0/2 onto the lattice frame (:func:`level_overrides`): a site is water where the
+    centre of its cell lies in the published column, so each length keeps round(length / l0)
+    sites. (The published faces themselves keep only whole cells: floor(length / l0).)"""
+    return tuple(int(math.floor((length + 0.5 * l0) / l0 + 1e-6)) for length in COLUMN)
+
+
+def level_overrides(factor: int, spacing: float | None = None) -> dict:
+    """Case overrides of a level; ``spacing`` puts the same set-up on another l0 (tests)."""
+    l0 = SPACINGS[factor] if spacing is None else spacing
     probes, gauges = instrument_positions(l0)
     half = 0.5 * l0
     return {"particles.spacing": l0, "time.dt": 0.001 * l0 / 0.04, "time.end_time": END_TIME,
             "output.interval": OUTPUT_INTERVAL, "output.hdf5": False,
+            "geometry.bodies.water.upper": [v + half for v in COLUMN],
             "geometry.bodies.obstacle.lower": [v + half for v in BOX["lower"]],
             "geometry.bodies.obstacle.upper": [v + half for v in BOX["upper"]],
             "instruments.pressure_probes": probes, "instruments.height_gauges": gauges}
@@ -233,5 +247,112 @@ def _finish(plt, fig, axes, title: str, path: Path) -> Path:
     return path
 
 
+# Levels H/11, H/16, H/22: l0 shrinks by 1.45 and then 1.375, about sqrt(2) each time.
 CHECK = ValidationCheck(name="marin-3d", overrides=level_overrides, score=score, plot=plot,
                         refinement=math.sqrt(2.0))
+
+# When the surge reaches the gauges before the box: the first time the depth passes each of
+# these levels [m], at H3 (0.5 m from the column) and H2 (0.17 m before the box's face).
+ARRIVAL_DEPTHS = (0.02, 0.05)
+ARRIVAL_GAUGES = ("H3", "H2")
+
+
+def surge_arrivals(directory: Path, case: CaseConfig) -> list[dict]:
+    """The surge's arrival at H3 and H2 (depth first past each of ARRIVAL_DEPTHS, interpolated
+    between records), the first fluid at P1 and P1's impact time, in T = t sqrt(g/H), run
+    against experiment. A run without P1 (the 2D column of :func:`column_2d_overrides`) reports
+    the gauges only."""
+    from ..experiments import arrival_time
+
+    scale = math.sqrt(case.physics.gravity_magnitude / H)
+    inst, exp = read_instruments(directory), experiment()
+    floor = 0.5 * case.particles.spacing  # lattice frame: the floor's face at l0/2
+    rows = []
+    for gauge in ARRIVAL_GAUGES:
+        for depth in ARRIVAL_DEPTHS:
+            run = arrival_time(inst["time"], inst[gauge] - floor, depth) * scale
+            measured = arrival_time(exp["t"], exp[gauge], depth) * scale
+            rows.append({"what": f"{gauge} deeper than {depth:g} m", "run": run,
+                         "experiment": measured, "error": run - measured})
+    if "P1_fluid" in inst:
+        rec = histories(directory, case)
+        t_run = impact(rec["T_p"], rec["p"]["P1"][1], IMPACT_LEVEL, PEAK_WINDOW)[0]
+        t_exp = impact(rec["p"]["P1"][2], rec["p"]["P1"][3], IMPACT_LEVEL, PEAK_WINDOW)[0]
+        # The probe reads NaN until a fluid particle is within its radius: the front's arrival
+        # at the box's foot, before any pressure builds up there.
+        wet = np.flatnonzero(np.isfinite(inst["P1_fluid"]))
+        t_wet = float(inst["time"][wet[0]]) * scale if wet.size else math.nan
+        rows.append({"what": "P1 first fluid within the probe's radius (vs measured impact)",
+                     "run": t_wet, "experiment": t_exp, "error": t_wet - t_exp})
+        rows.append({"what": f"P1 impact (mean p/(rho g H) past {IMPACT_LEVEL:g})",
+                     "run": t_run, "experiment": t_exp, "error": t_run - t_exp})
+    return rows
+
+
+def column_2d_overrides(l0: float, end_time: float = 0.45) -> dict:
+    """The built-in 2D case ``marin`` (the same scheme as ``marin-3d``) holding this check's
+    column, 1.228 m x 0.55 m to the nearest site, in its 3.22 m tank, with gauges at H3 and
+    H2 and no box: the surge before the box, in 2D, at any l0 (dt as the levels')."""
+    half = 0.5 * l0
+    return {"particles.spacing": l0, "time.dt": 0.001 * l0 / 0.04, "time.end_time": end_time,
+            "geometry.bodies.water.upper": [COLUMN[0] + half, COLUMN[2] + half],
+            "output.figures": False, "output.vtu": False, "output.hdf5": False,
+            "instruments.pressure_probes": [],
+            "instruments.height_gauges": [{"name": n, "x": TANK_LENGTH - HEIGHT_GAUGES[n] + half}
+                                          for n in ARRIVAL_GAUGES]}
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m mpsflow.studies.marin3d arrivals RUN [RUN ...]``: the surge's arrival times
+    of finished runs (each a directory with case.toml and instruments.csv);
+    ``python -m mpsflow.studies.marin3d column-2d --spacing L [L ...] --out DIR [--set K=V]
+    [--name PREFIX]``: run the column in 2D at each l0 first, then the same."""
+    import argparse
+
+    from ..config import load_case, parse_assignment
+    from ..errors import CaseError
+
+    ap = argparse.ArgumentParser(prog="python -m mpsflow.studies.marin3d",
+                                 description="When the MARIN surge reaches the gauges and P1.")
+    sub = ap.add_subparsers(dest="command", required=True)
+    a = sub.add_parser("arrivals", help="arrival times of finished runs")
+    a.add_argument("runs", nargs="+", type=Path)
+    c = sub.add_parser("column-2d", help="run the column in 2D at each spacing, then score")
+    c.add_argument("--spacing", type=float, nargs="+", required=True)
+    c.add_argument("--out", type=Path, required=True)
+    c.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="a case override for every run, as mpsflow run's (repeatable)")
+    c.add_argument("--name", default="column-2d", help="the runs' directory prefix")
+    args = ap.parse_args(argv)
+    runs = list(getattr(args, "runs", []) or [])
+    for directory in runs:
+        if not (directory / "case.toml").is_file() or not (directory / "instruments.csv").is_file():
+            raise CaseError(f"{directory}: not a run directory (case.toml and instruments.csv)")
+    if args.command == "column-2d":
+        from ..simulation import Simulation
+
+        extra = dict(parse_assignment(item) for item in args.sets)
+        for l0 in args.spacing:
+            directory = args.out / f"{args.name}-{l0:g}"
+            Simulation(load_case("marin", {**column_2d_overrides(l0), **extra}),
+                       output_dir=directory, force=True).run()
+            runs.append(directory)
+    print("| run | l0 [m] | quantity | run T | experiment T | error in T |")
+    print("|---|---|---|---|---|---|")
+    for directory in runs:
+        case = load_case(directory / "case.toml")
+        for row in surge_arrivals(directory, case):
+            print(f"| {directory.name} | {case.particles.spacing:.4g} | {row['what']} | "
+                  f"{row['run']:.3f} | {row['experiment']:.3f} | {row['error']:+.3f} |")
+
+
+if __name__ == "__main__":
+    import sys
+
+    from ..errors import CaseError, MPSFlowError
+
+    try:
+        main()
+    except MPSFlowError as err:  # a bad --set or case file: one line, exit 2 (3: a failed run)
+        print(f"error: {err}", file=sys.stderr)
+        raise SystemExit(2 if isinstance(err, CaseError) else 3)

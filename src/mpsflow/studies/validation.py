@@ -611,7 +611,7 @@ in the run; then the RMS error of h/H over the run (tolerance {ZHOU_RMS_TOLERANC
 before the first run: no repeat spread of that experiment is published. The cases with moving
 walls (the rolling tank `sloshing-roll` is SPHERIC Test 10: impact peaks at the lateral
 sensor against 102 repeated runs) and the MARIN 3D dam break (`marin-3d`, Kleefsman et al. 2005:
-heights H1-H4, pressures P1-P8 on the box; its levels divide l0 by sqrt(2), not 2) are scored
+heights H1-H4, pressures P1-P8 on the box; its levels are l0 = H/11, H/16, H/22) are scored
 by their own modules in `mpsflow/studies/` (`sloshing`, `wave_flume`, `gate`, `roll_impact`,
 `marin3d`), whose docstrings state their tolerances.
 
