@@ -26,8 +26,9 @@ class ValidationCheck:
       note?} and a dict of metrics for the convergence table;
     * ``plot(runs, figures_dir)``: optional, figures of all levels' runs [(level, case,
       directory)], returns the files written;
-    * ``refinement``: how much l0 shrinks from one level to the next, 2 unless a check says
-      otherwise (a 3D case may take sqrt(2): halving l0 there multiplies the work by 16).
+    * ``refinement``: how much l0 shrinks from the coarse to the medium level (and, but for
+      marin-3d, from medium to fine), 2 unless a check says otherwise (a 3D case may take about
+      sqrt(2): halving l0 there multiplies the work by 16).
     """
 
     name: str

@@ -247,9 +247,10 @@ def _finish(plt, fig, axes, title: str, path: Path) -> Path:
     return path
 
 
-# Levels H/11, H/16, H/22: l0 shrinks by 1.45 and then 1.375, about sqrt(2) each time.
+# Levels H/11, H/16, H/22: l0 shrinks by 16/11 = 1.45 from coarse to medium (the refinement
+# stated here) and by 22/16 = 1.375 from medium to fine, about sqrt(2) each time.
 CHECK = ValidationCheck(name="marin-3d", overrides=level_overrides, score=score, plot=plot,
-                        refinement=math.sqrt(2.0))
+                        refinement=16 / 11)
 
 # When the surge reaches the gauges before the box: the first time the depth passes each of
 # these levels [m], at H3 (0.5 m from the column) and H2 (0.17 m before the box's face).
