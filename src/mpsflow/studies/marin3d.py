@@ -90,6 +90,11 @@ def instrument_positions(l0: float) -> tuple[list[dict], list[dict]]:
     return probes, gauges
 
 
+def level_dt(l0: float) -> float:
+    """The time step at spacing l0: the case file's Courant number (0.001 s at 0.04 m)."""
+    return 0.001 * l0 / 0.04
+
+
 def column_sites(l0: float) -> tuple[int, ...]:
     """Lattice sites of the water column along x, y and z at spacing l0 when its far faces are
     moved by l0/2 onto the lattice frame (:func:`level_overrides`): a site is water where the
@@ -103,7 +108,7 @@ def level_overrides(factor: int, spacing: float | None = None) -> dict:
     l0 = SPACINGS[factor] if spacing is None else spacing
     probes, gauges = instrument_positions(l0)
     half = 0.5 * l0
-    return {"particles.spacing": l0, "time.dt": 0.001 * l0 / 0.04, "time.end_time": END_TIME,
+    return {"particles.spacing": l0, "time.dt": level_dt(l0), "time.end_time": END_TIME,
             "output.interval": OUTPUT_INTERVAL, "output.hdf5": False,
             "geometry.bodies.water.upper": [v + half for v in COLUMN],
             "geometry.bodies.obstacle.lower": [v + half for v in BOX["lower"]],
@@ -295,7 +300,7 @@ def column_2d_overrides(l0: float, end_time: float = 0.45) -> dict:
     column, 1.228 m x 0.55 m to the nearest site, in its 3.22 m tank, with gauges at H3 and
     H2 and no box: the surge before the box, in 2D, at any l0 (dt as the levels')."""
     half = 0.5 * l0
-    return {"particles.spacing": l0, "time.dt": 0.001 * l0 / 0.04, "time.end_time": end_time,
+    return {"particles.spacing": l0, "time.dt": level_dt(l0), "time.end_time": end_time,
             "geometry.bodies.water.upper": [COLUMN[0] + half, COLUMN[2] + half],
             "output.figures": False, "output.vtu": False, "output.hdf5": False,
             "instruments.pressure_probes": [],
